@@ -1,0 +1,1 @@
+"""rtrrl: online fine-tuning of recurrent driving policies with Real-Time Recurrent RL."""

@@ -1,0 +1,118 @@
+"""Diagonal liquid-resistance liquid-capacitance SSM (LrcSSM; Farsang & Grosu) with exact RTRL.
+
+State v ∈ R^H, σ the logistic function, per-unit parameters of shape (H,), input weights (H, I):
+
+    s_in = σ(σ_in ⊙ (x − μ_in))        (I,)  one gate per input channel, shared by all units
+    s    = σ(σ_r ⊙ (v − μ_r))          (H,)  unit i sees only v_i
+    F = g_l + W_in s_in + w ⊙ s,        G = g_l + H_in s_in + h ⊙ s
+    A = −σ(F),   b = v_l ⊙ tanh(G),     ε = σ(w_e ⊙ v + b_e)           (elastance)
+    v_t = v_{t−1} + dt · ε ⊙ (A ⊙ v_{t−1} + b)
+
+Unit i depends only on v_i and on row i of the input weights, so ∂v_t/∂v_{t−1} = diag(a) and the exact
+RTRL traces keep the parameters' own shapes (hidden axis first, never H×H):
+
+    J_p ← a ⊙ J_p + ∂v_t/∂p                               per-unit p: (H,);  W_in, H_in: (H, I)
+    J_μin ← a[:, None] ⊙ J_μin + ∂v_t/∂μ_in (per unit)     shared gates μ_in, σ_in: (H, I)
+
+with all partial derivatives computed elementwise from one scalar unit function.
+"""
+
+from __future__ import annotations
+
+import math
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+
+from rtrrl.cells.base import OnlineCell
+
+#: Per-unit parameters, in the argument order of `_unit` after (v, z_f, z_g).
+UNIT_PARAMS = ("g_l", "w", "h", "mu_r", "sigma_r", "v_l", "w_e", "b_e")
+
+
+def _unit(v, z_f, z_g, g_l, w, h, mu_r, sigma_r, v_l, w_e, b_e, dt):
+    """One unit's update v → v' given its input drives z_f = (W_in s_in)_i, z_g = (H_in s_in)_i."""
+    s = jax.nn.sigmoid(sigma_r * (v - mu_r))
+    A = -jax.nn.sigmoid(g_l + z_f + w * s)
+    b = v_l * jnp.tanh(g_l + z_g + h * s)
+    elastance = jax.nn.sigmoid(w_e * v + b_e)
+    return v + dt * elastance * (A * v + b)
+
+
+#: Elementwise partials of `_unit` with respect to v, z_f, z_g and every per-unit parameter.
+_unit_partials = jax.vmap(jax.grad(_unit, argnums=tuple(range(11))), in_axes=(0,) * 11 + (None,))
+
+
+class LrcSSM(OnlineCell):
+    mu_in: jax.Array  # (I,)
+    sigma_in: jax.Array  # (I,)
+    W_in: jax.Array  # (H, I)
+    H_in: jax.Array  # (H, I)
+    g_l: jax.Array  # (H,)
+    w: jax.Array  # (H,)
+    h: jax.Array  # (H,)
+    mu_r: jax.Array  # (H,)
+    sigma_r: jax.Array  # (H,)
+    v_l: jax.Array  # (H,)
+    w_e: jax.Array  # (H,)
+    b_e: jax.Array  # (H,)
+    dt: float = eqx.field(static=True)
+
+    def __init__(self, input_size: int, hidden_size: int, *, key: jax.Array, dt: float = 1.0, dtype=jnp.float32):
+        H, I = hidden_size, input_size
+        bound = 1.0 / math.sqrt(H)
+        shapes = {"mu_in": (I,), "sigma_in": (I,), "W_in": (H, I), "H_in": (H, I)}
+        shapes |= {name: (H,) for name in UNIT_PARAMS}
+        for k, (name, shape) in zip(jax.random.split(key, len(shapes)), shapes.items()):
+            setattr(self, name, jax.random.uniform(k, shape, dtype, -bound, bound))
+        self.input_size, self.hidden_size, self.dt = input_size, hidden_size, dt
+
+    def _unit_params(self):
+        return tuple(getattr(self, name) for name in UNIT_PARAMS)
+
+    def _input_gate(self, x):
+        s_in = jax.nn.sigmoid(self.sigma_in * (x - self.mu_in))
+        return s_in, s_in * (1.0 - s_in)
+
+    def init_state(self) -> jax.Array:
+        return jnp.zeros(self.hidden_size, self.W_in.dtype)
+
+    def advance(self, v, x):
+        s_in, _ = self._input_gate(x)
+        return _unit(v, self.W_in @ s_in, self.H_in @ s_in, *self._unit_params(), self.dt)
+
+    def init_traces(self) -> dict:
+        H, I = self.W_in.shape
+        traces = {name: jnp.zeros(H, self.W_in.dtype) for name in UNIT_PARAMS}
+        traces |= {name: jnp.zeros((H, I), self.W_in.dtype) for name in ("W_in", "H_in", "mu_in", "sigma_in")}
+        return traces
+
+    def advance_traced(self, v, traces, x):
+        s_in, ds_in = self._input_gate(x)
+        z_f, z_g = self.W_in @ s_in, self.H_in @ s_in
+        a, d_zf, d_zg, *d_unit = _unit_partials(v, z_f, z_g, *self._unit_params(), self.dt)
+        v_new = _unit(v, z_f, z_g, *self._unit_params(), self.dt)
+        # ∂v'_i/∂s_in_j through both input drives, then through the gate parameters
+        d_gate = d_zf[:, None] * self.W_in + d_zg[:, None] * self.H_in  # (H, I)
+        direct = dict(zip(UNIT_PARAMS, d_unit))
+        direct["W_in"] = d_zf[:, None] * s_in[None, :]
+        direct["H_in"] = d_zg[:, None] * s_in[None, :]
+        direct["mu_in"] = d_gate * (-self.sigma_in * ds_in)[None, :]
+        direct["sigma_in"] = d_gate * ((x - self.mu_in) * ds_in)[None, :]
+        new_traces = {
+            name: (a if trace.ndim == 1 else a[:, None]) * trace + direct[name] for name, trace in traces.items()
+        }
+        return v_new, new_traces
+
+    def output(self, v, x):
+        return v
+
+    def trace_grads(self, traces, d_state):
+        grads = {name: d_state * traces[name] for name in UNIT_PARAMS}
+        grads["W_in"] = d_state[:, None] * traces["W_in"]
+        grads["H_in"] = d_state[:, None] * traces["H_in"]
+        grads["mu_in"] = d_state @ traces["mu_in"]
+        grads["sigma_in"] = d_state @ traces["sigma_in"]
+        names = tuple(grads)
+        return eqx.tree_at(lambda c: tuple(getattr(c, n) for n in names), self, tuple(grads[n] for n in names))

@@ -18,7 +18,7 @@ def test_diagonal_cells_have_no_hidden_by_hidden_trace(kind):
     cell = make_cell(kind, I, H, key=jax.random.PRNGKey(0))
     traces = jax.tree.leaves(cell.init_traces())
     assert all(leaf.shape[0] == H for leaf in traces), [leaf.shape for leaf in traces]
-    assert all(leaf.shape.count(H) == 1 for leaf in traces), [leaf.shape for leaf in traces]
+    assert all(H not in leaf.shape[1:] for leaf in traces), [leaf.shape for leaf in traces]
     recurrent_params = n_params(cell) - (H * H * 2 + H * I if kind == "lru" else 0)  # LRU's C, D are untraced
     shared_gate_extra = 2 * H * I if kind == "lrcssm" else 0  # μ_in, σ_in (I,) each keep an (H, I) trace
     assert sum(leaf.size for leaf in traces) <= recurrent_params + shared_gate_extra

@@ -14,7 +14,9 @@ RTRL traces keep the parameters' own shapes (hidden axis first, never H×H):
     J_p ← a ⊙ J_p + ∂v_t/∂p                               per-unit p: (H,);  W_in, H_in: (H, I)
     J_μin ← a[:, None] ⊙ J_μin + ∂v_t/∂μ_in (per unit)     shared gates μ_in, σ_in: (H, I)
 
-with all partial derivatives computed elementwise from one scalar unit function.
+with all partial derivatives computed elementwise from one scalar unit function. The traces are stored
+stacked, traces["unit"] (H, 8) and traces["input"] (H, 4, I), so that one step updates them in two
+fused kernels instead of twelve (the step is dispatch-bound at these sizes).
 """
 
 from __future__ import annotations
@@ -27,8 +29,10 @@ import jax.numpy as jnp
 
 from rtrrl.cells.base import OnlineCell
 
-#: Per-unit parameters, in the argument order of `_unit` after (v, z_f, z_g).
+#: Per-unit parameters, in the argument order of `_unit` after (v, z_f, z_g); columns of traces["unit"] (H, P).
 UNIT_PARAMS = ("g_l", "w", "h", "mu_r", "sigma_r", "v_l", "w_e", "b_e")
+#: Parameters reached through the input gate; traces["input"][:, k] (H, 4, I).
+INPUT_PARAMS = ("W_in", "H_in", "mu_in", "sigma_in")
 
 
 def _unit(v, z_f, z_g, g_l, w, h, mu_r, sigma_r, v_l, w_e, b_e, dt):
@@ -40,8 +44,8 @@ def _unit(v, z_f, z_g, g_l, w, h, mu_r, sigma_r, v_l, w_e, b_e, dt):
     return v + dt * elastance * (A * v + b)
 
 
-#: Elementwise partials of `_unit` with respect to v, z_f, z_g and every per-unit parameter.
-_unit_partials = jax.vmap(jax.grad(_unit, argnums=tuple(range(11))), in_axes=(0,) * 11 + (None,))
+#: Elementwise v' and its partials with respect to v, z_f, z_g and every per-unit parameter.
+_unit_with_partials = jax.vmap(jax.value_and_grad(_unit, argnums=tuple(range(11))), in_axes=(0,) * 11 + (None,))
 
 
 class LrcSSM(OnlineCell):
@@ -84,35 +88,36 @@ class LrcSSM(OnlineCell):
 
     def init_traces(self) -> dict:
         H, I = self.W_in.shape
-        traces = {name: jnp.zeros(H, self.W_in.dtype) for name in UNIT_PARAMS}
-        traces |= {name: jnp.zeros((H, I), self.W_in.dtype) for name in ("W_in", "H_in", "mu_in", "sigma_in")}
-        return traces
+        dtype = self.W_in.dtype
+        return {"unit": jnp.zeros((H, len(UNIT_PARAMS)), dtype), "input": jnp.zeros((H, len(INPUT_PARAMS), I), dtype)}
 
     def advance_traced(self, v, traces, x):
         s_in, ds_in = self._input_gate(x)
         z_f, z_g = self.W_in @ s_in, self.H_in @ s_in
-        a, d_zf, d_zg, *d_unit = _unit_partials(v, z_f, z_g, *self._unit_params(), self.dt)
-        v_new = _unit(v, z_f, z_g, *self._unit_params(), self.dt)
+        v_new, (a, d_zf, d_zg, *d_unit) = _unit_with_partials(v, z_f, z_g, *self._unit_params(), self.dt)
         # ∂v'_i/∂s_in_j through both input drives, then through the gate parameters
         d_gate = d_zf[:, None] * self.W_in + d_zg[:, None] * self.H_in  # (H, I)
-        direct = dict(zip(UNIT_PARAMS, d_unit))
-        direct["W_in"] = d_zf[:, None] * s_in[None, :]
-        direct["H_in"] = d_zg[:, None] * s_in[None, :]
-        direct["mu_in"] = d_gate * (-self.sigma_in * ds_in)[None, :]
-        direct["sigma_in"] = d_gate * ((x - self.mu_in) * ds_in)[None, :]
-        new_traces = {
-            name: (a if trace.ndim == 1 else a[:, None]) * trace + direct[name] for name, trace in traces.items()
+        direct_input = jnp.stack(
+            [
+                d_zf[:, None] * s_in[None, :],  # W_in
+                d_zg[:, None] * s_in[None, :],  # H_in
+                d_gate * (-self.sigma_in * ds_in)[None, :],  # mu_in
+                d_gate * ((x - self.mu_in) * ds_in)[None, :],  # sigma_in
+            ],
+            axis=1,
+        )
+        return v_new, {
+            "unit": a[:, None] * traces["unit"] + jnp.stack(d_unit, axis=1),
+            "input": a[:, None, None] * traces["input"] + direct_input,
         }
-        return v_new, new_traces
 
     def output(self, v, x):
         return v
 
     def trace_grads(self, traces, d_state):
-        grads = {name: d_state * traces[name] for name in UNIT_PARAMS}
-        grads["W_in"] = d_state[:, None] * traces["W_in"]
-        grads["H_in"] = d_state[:, None] * traces["H_in"]
-        grads["mu_in"] = d_state @ traces["mu_in"]
-        grads["sigma_in"] = d_state @ traces["sigma_in"]
-        names = tuple(grads)
-        return eqx.tree_at(lambda c: tuple(getattr(c, n) for n in names), self, tuple(grads[n] for n in names))
+        unit = (d_state[:, None] * traces["unit"]).T  # (P, H)
+        g_W_in, g_H_in = jnp.moveaxis(d_state[:, None, None] * traces["input"][:, :2], 1, 0)  # (H, I) each
+        g_mu_in, g_sigma_in = jnp.einsum("h,hpi->pi", d_state, traces["input"][:, 2:])  # (I,) each
+        names = UNIT_PARAMS + INPUT_PARAMS
+        values = tuple(unit) + (g_W_in, g_H_in, g_mu_in, g_sigma_in)
+        return eqx.tree_at(lambda c: tuple(getattr(c, n) for n in names), self, values)

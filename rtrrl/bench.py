@@ -1,0 +1,140 @@
+"""Latency benchmarks, written as JSON (not timed tests).
+
+    python -m rtrrl.bench cells [--hidden 32 64 128] [--input 32] [--calls 2000] [--out FILE]
+
+Every measured function is jitted and takes and returns one flat buffer (see `rtrrl.flat`), as the
+fine-tuning loop does; the numbers are wall-clock latencies of single calls including dispatch.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+from pathlib import Path
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from rtrrl.cells import make_cell
+from rtrrl.flat import Flattener
+from rtrrl.runtime import pin_to_one_core
+
+DEFAULT_OUT = Path("reports/benchmarks")
+
+#: Benchmarked cell variants: name -> (cell type, constructor options).
+CELL_VARIANTS = {
+    "ctrnn-rflo": ("ctrnn", {"rule": "rflo"}),
+    "ctrnn-rtrl": ("ctrnn", {"rule": "rtrl"}),
+    "lru": ("lru", {}),
+    "lrcssm": ("lrcssm", {}),
+}
+
+
+def latency(step: Callable, carry, *args, calls: int = 2000, warmup: int = 50) -> dict:
+    """Median and p99 wall time (ms) of `carry = step(carry, *args)`, each call waited for."""
+    for _ in range(warmup):
+        carry = step(carry, *args)
+    jax.block_until_ready(carry)
+    times = np.empty(calls)
+    for i in range(calls):
+        start = time.perf_counter()
+        carry = jax.block_until_ready(step(carry, *args))
+        times[i] = time.perf_counter() - start
+    return {"median_ms": float(np.median(times) * 1e3), "p99_ms": float(np.percentile(times, 99) * 1e3)}
+
+
+def flat_step(fn: Callable, example) -> tuple[Callable, jax.Array]:
+    """Jit `fn: tree -> tree` as `buffer -> buffer` with the input buffer donated."""
+    flat = Flattener.of(example)
+
+    def step(buffer, *args):
+        return flat.pack(fn(flat.unpack(buffer), *args))
+
+    return jax.jit(step, donate_argnums=0), flat.pack(example)
+
+
+def bench_cells(hidden_sizes, input_size: int, calls: int) -> list[dict]:
+    rows = []
+    x = jax.random.normal(jax.random.PRNGKey(1), (input_size,))
+    for name, (kind, options) in CELL_VARIANTS.items():
+        for H in hidden_sizes:
+            cell = make_cell(kind, input_size, H, key=jax.random.PRNGKey(0), **options)
+            state, traces = cell.init_state(), cell.init_traces()
+            dy = jnp.ones(cell.output_size)
+
+            def plain(tree, x):
+                c, s = tree
+                return c, c.step(s, x)[0]
+
+            def traced(tree, x):
+                c, s, tr = tree
+                s, tr, _ = c.step_traced(s, tr, x)
+                return c, s, tr
+
+            def traced_update(tree, x):
+                c, s, tr = tree
+                s, tr, _ = c.step_traced(s, tr, x)
+                g = c.grads(s, tr, x, dy)
+                return jax.tree.map(lambda p, q: p - 1e-6 * q, c, g).project(), s, tr
+
+            row = {"cell": name, "hidden": H, "input": input_size}
+            for label, fn, example in [
+                ("step", plain, (cell, state)),
+                ("step_traces", traced, (cell, state, traces)),
+                ("step_traces_grad_update", traced_update, (cell, state, traces)),
+            ]:
+                step, buffer = flat_step(fn, example)
+                row[label] = latency(step, buffer, x, calls=calls)
+            row["traces_over_step"] = row["step_traces"]["median_ms"] / row["step"]["median_ms"]
+            rows.append(row)
+            print(
+                f"{name:11s} H={H:4d}  step {row['step']['median_ms']*1e3:7.1f} µs   "
+                f"+traces {row['step_traces']['median_ms']*1e3:7.1f} µs ({row['traces_over_step']:.2f}×)   "
+                f"+grad+update {row['step_traces_grad_update']['median_ms']*1e3:7.1f} µs",
+                flush=True,
+            )
+    return rows
+
+
+def machine() -> dict:
+    return {
+        "jax": jax.__version__,
+        "backend": jax.default_backend(),
+        "devices": [str(d) for d in jax.devices()],
+        "python": platform.python_version(),
+        "processor": platform.processor() or platform.machine(),
+        "date": time.strftime("%Y-%m-%d %H:%M:%S"),
+    }
+
+
+def write(out: Path, name: str, rows: list[dict], config: dict) -> Path:
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / f"{name}.json"
+    path.write_text(json.dumps({"benchmark": name, "config": config, "machine": machine(), "rows": rows}, indent=2))
+    print(f"wrote {path}")
+    return path
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(prog="python -m rtrrl.bench", description=__doc__.split("\n\n")[0])
+    sub = parser.add_subparsers(dest="which", required=True)
+    cells = sub.add_parser("cells", help="one cell step, with and without the online trace update")
+    cells.add_argument("--hidden", type=int, nargs="+", default=[32, 64, 128])
+    cells.add_argument("--input", type=int, default=32)
+    cells.add_argument("--calls", type=int, default=2000, help="timed calls per measurement")
+    for p in (cells,):
+        p.add_argument("--out", type=Path, default=DEFAULT_OUT, help="folder for the JSON file")
+        p.add_argument("--all-cores", action="store_true", help="do not pin the process to one core")
+    args = parser.parse_args(argv)
+    core = None if args.all_cores else pin_to_one_core()
+    if args.which == "cells":
+        config = {"hidden": args.hidden, "input": args.input, "calls": args.calls, "dtype": "float32", "core": core}
+        write(args.out, "cells", bench_cells(args.hidden, args.input, args.calls), config)
+
+
+if __name__ == "__main__":
+    main()

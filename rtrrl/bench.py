@@ -20,7 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from rtrrl.cells import make_cell
-from rtrrl.flat import Flattener
+from rtrrl.flat import Buffers, Flattener
 from rtrrl.runtime import pin_to_one_core
 
 DEFAULT_OUT = Path("reports/benchmarks")
@@ -47,8 +47,8 @@ def latency(step: Callable, carry, *args, calls: int = 2000, warmup: int = 50) -
     return {"median_ms": float(np.median(times) * 1e3), "p99_ms": float(np.percentile(times, 99) * 1e3)}
 
 
-def flat_step(fn: Callable, example) -> tuple[Callable, jax.Array]:
-    """Jit `fn: tree -> tree` as `buffer -> buffer` with the input buffer donated."""
+def flat_step(fn: Callable, example) -> tuple[Callable, Buffers]:
+    """Jit `fn: tree -> tree` as `buffers -> buffers` with the input buffers donated."""
     flat = Flattener.of(example)
 
     def step(buffer, *args):

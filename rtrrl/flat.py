@@ -1,21 +1,27 @@
-"""One flat real buffer for a PyTree, so a jitted per-step function takes and returns a single array.
+"""Two flat buffers for a PyTree, so a jitted per-step function takes and returns a couple of arrays.
 
-Dispatching a jitted call costs about 10 µs per argument leaf on CPU; packing the whole agent state
-(parameters, states, traces) into one float buffer makes that a single leaf, and lets the buffer be
-donated. Complex leaves are stored as their real and imaginary parts.
+Dispatching a jitted call costs microseconds per argument leaf on CPU; packing the whole agent state
+(parameters, states, traces, optimizer moments) into one float buffer plus one uint32 buffer (PRNG keys,
+counters, flags) makes that two leaves, and lets both be donated. Complex leaves are stored as their
+real and imaginary parts; 32-bit integers are bit-cast, booleans stored as 0/1.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 PyTree = Any
+
+
+class Buffers(NamedTuple):
+    real: jax.Array  # float, 1-D
+    bits: jax.Array  # uint32, 1-D
 
 
 @dataclass(frozen=True)
@@ -25,56 +31,75 @@ class _Leaf:
     offset: int
 
     @property
-    def complex(self) -> bool:
-        return jnp.issubdtype(self.dtype, jnp.complexfloating)
+    def kind(self) -> str:
+        if np.issubdtype(self.dtype, np.complexfloating):
+            return "complex"
+        if np.issubdtype(self.dtype, np.floating):
+            return "real"
+        if self.dtype == np.bool_ or (np.issubdtype(self.dtype, np.integer) and self.dtype.itemsize == 4):
+            return "bits"
+        raise TypeError(f"cannot pack leaves of dtype {self.dtype}")
+
+    @property
+    def count(self) -> int:
+        return math.prod(self.shape)
 
     @property
     def size(self) -> int:
-        return math.prod(self.shape) * (2 if self.complex else 1)
+        return self.count * (2 if self.kind == "complex" else 1)
 
 
 @dataclass(frozen=True)
 class Flattener:
-    """Maps a PyTree of a fixed structure to a 1-D real buffer (`pack`) and back (`unpack`).
-
-    Hashable, so it can be closed over or passed as a static argument to `jax.jit`.
-    """
+    """Maps a PyTree of a fixed structure to `Buffers` (`pack`) and back (`unpack`). Hashable."""
 
     treedef: Any
     leaves: tuple[_Leaf, ...]
     dtype: np.dtype
-    size: int
+    sizes: tuple[int, int]
 
     @classmethod
     def of(cls, tree: PyTree) -> "Flattener":
         arrays, treedef = jax.tree.flatten(tree)
-        real = [jnp.real(jnp.zeros((), a.dtype)).dtype for a in arrays]
-        dtype = jnp.result_type(*real) if real else jnp.float32
-        leaves, offset = [], 0
+        reals = [np.real(np.zeros((), a.dtype)).dtype for a in arrays if jnp.issubdtype(a.dtype, jnp.inexact)]
+        dtype = np.dtype(jnp.result_type(*reals)) if reals else np.dtype(np.float32)
+        leaves, offsets = [], {"real": 0, "bits": 0}
         for a in arrays:
-            leaf = _Leaf(tuple(a.shape), np.dtype(a.dtype), offset)
-            leaves.append(leaf)
-            offset += leaf.size
-        return cls(treedef, tuple(leaves), np.dtype(dtype), offset)
+            probe = _Leaf(tuple(a.shape), np.dtype(a.dtype), 0)
+            buffer = "bits" if probe.kind == "bits" else "real"
+            leaves.append(_Leaf(probe.shape, probe.dtype, offsets[buffer]))
+            offsets[buffer] += probe.size
+        return cls(treedef, tuple(leaves), dtype, (offsets["real"], offsets["bits"]))
 
-    def pack(self, tree: PyTree) -> jax.Array:
-        parts = []
+    def pack(self, tree: PyTree) -> Buffers:
+        real, bits = [], []
         for leaf, a in zip(self.leaves, jax.tree.leaves(tree), strict=True):
-            a = jnp.asarray(a)
-            if leaf.complex:
-                parts += [jnp.real(a).ravel(), jnp.imag(a).ravel()]
+            a = jnp.asarray(a).ravel()
+            if leaf.kind == "complex":
+                real += [jnp.real(a).astype(self.dtype), jnp.imag(a).astype(self.dtype)]
+            elif leaf.kind == "real":
+                real.append(a.astype(self.dtype))
+            elif leaf.dtype == np.bool_:
+                bits.append(a.astype(jnp.uint32))
             else:
-                parts.append(a.ravel())
-        return jnp.concatenate([p.astype(self.dtype) for p in parts]) if parts else jnp.zeros(0, self.dtype)
+                bits.append(jax.lax.bitcast_convert_type(a, jnp.uint32))
+        cat = lambda parts, dtype: jnp.concatenate(parts) if parts else jnp.zeros(0, dtype)
+        return Buffers(cat(real, self.dtype), cat(bits, jnp.uint32))
 
-    def unpack(self, buffer: jax.Array) -> PyTree:
+    def unpack(self, buffers: Buffers) -> PyTree:
         arrays = []
         for leaf in self.leaves:
-            n = math.prod(leaf.shape)
-            if leaf.complex:
-                re = buffer[leaf.offset : leaf.offset + n]
-                im = buffer[leaf.offset + n : leaf.offset + 2 * n]
-                arrays.append((re + 1j * im).astype(leaf.dtype).reshape(leaf.shape))
+            n, o = leaf.count, leaf.offset
+            if leaf.kind == "complex":
+                part = buffers.real[o : o + n] + 1j * buffers.real[o + n : o + 2 * n]
+            elif leaf.kind == "real":
+                part = buffers.real[o : o + n]
+            elif leaf.dtype == np.bool_:
+                part = buffers.bits[o : o + n] != 0
             else:
-                arrays.append(buffer[leaf.offset : leaf.offset + n].astype(leaf.dtype).reshape(leaf.shape))
+                part = jax.lax.bitcast_convert_type(buffers.bits[o : o + n], leaf.dtype)
+            arrays.append(part.astype(leaf.dtype).reshape(leaf.shape))
         return jax.tree.unflatten(self.treedef, arrays)
+
+    def zeros(self) -> Buffers:
+        return Buffers(jnp.zeros(self.sizes[0], self.dtype), jnp.zeros(self.sizes[1], jnp.uint32))

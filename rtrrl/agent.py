@@ -1,0 +1,329 @@
+"""The RTRRL agent (SPEC §2.3): separate recurrent actor and critic, TD(λ), one update per env step.
+
+Per transition (o_t, a_t, r_t, o_{t+1}), with all forward passes at the current parameters:
+
+    (h_C', J_C', v') = critic(x_{t+1}; h_C, J_C)            x = obs (or an encoding of it)
+    e_C ← γ λ_C e_C + ∇θ_C v̂(h_C,t)                          through the critic's traces
+    e_A ← γ λ_A e_A + ∇θ_A log π(a_t | h_A,t)                 through the actor's traces, u_t constant
+    δ  = r_t + γ (1 − term) v' − v̂_t                          truncation bootstraps, termination doesn't
+    θ_C ← θ_C + α_C D(δ e_C)
+    θ_A ← θ_A + α_A D(δ e_A + η_H ∇H − 2β (θ_A − θ_pre))
+    (h_A', J_A', z') = actor(x; h_A, J_A),   u_{t+1} ~ N(μ(z'), σ(z'))
+
+At an episode end (term or trunc) the eligibility traces are cleared, and the actor and critic restart
+from x_start (the new episode's first observation) with fresh states and traces. A step whose update
+makes anything non-finite is skipped and counted; after `max_skips` skips in a row the parameters return
+to the last good snapshot (taken at every clean episode end) and all states and traces reset.
+
+`Agent` is static configuration; `AgentState` is one PyTree; `Agent.compile` gives the per-step functions
+over flat buffers (two arrays in, two out, donated) that the fine-tuning loop calls.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from rtrrl.flat import Buffers, Flattener
+from rtrrl.networks import RecurrentNet
+from rtrrl.optim import Schedule, UpdateRule
+from rtrrl.policy import TanhGaussian
+
+PyTree = Any
+
+#: Names of the per-step metrics vector returned by `step`.
+STEP_METRICS = ("td_error", "value", "entropy", "skipped", "restored", "lr_actor", "done")
+
+
+@dataclass(frozen=True)
+class AgentConfig:
+    """RTRRL hyperparameters; defaults are the paper's fine-tuning table."""
+
+    gamma: float = 0.99
+    lambda_actor: float = 0.95
+    lambda_critic: float = 0.95
+    actor_lr: Schedule = field(default_factory=lambda: Schedule(1e-6))
+    critic_lr: Schedule = field(default_factory=lambda: Schedule(1e-5))
+    entropy: float = 0.0
+    penalty: float = 1e-5
+    penalty_eps: float | None = None  # None: β‖Δθ‖²; else β·sqrt(‖Δθ‖² + ε²), the un-squared norm
+    adam: bool = False
+    clip_norm: float | None = None
+    discount_accumulator: bool = False  # the original RTRRL code's I ← γ I on the actor's step size
+    max_skips: int = 10
+
+    def __post_init__(self):
+        for name in ("gamma", "lambda_actor", "lambda_critic"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)}")
+        for name in ("entropy", "penalty"):
+            if not getattr(self, name) >= 0.0:
+                raise ValueError(f"{name} must be ≥ 0, got {getattr(self, name)}")
+        if self.max_skips < 1:
+            raise ValueError(f"max_skips must be ≥ 1, got {self.max_skips}")
+
+
+class Recurrent(NamedTuple):
+    """One network's online quantities at time t."""
+
+    state: PyTree
+    traces: PyTree
+    x: jax.Array  # the input that produced `state` (direct output gradients need it)
+    z: jax.Array  # the head output at time t
+
+
+class AgentState(NamedTuple):
+    actor: RecurrentNet
+    critic: RecurrentNet
+    actor_pre: RecurrentNet  # θ_pre of the parameter-change penalty
+    good: tuple[RecurrentNet, RecurrentNet]  # last good parameters
+    actor_feedback: jax.Array | None
+    critic_feedback: jax.Array | None
+    actor_rec: Recurrent
+    critic_rec: Recurrent
+    e_actor: RecurrentNet
+    e_critic: RecurrentNet
+    opt_actor: PyTree
+    opt_critic: PyTree
+    u: jax.Array  # pre-squash sample of the current action
+    discount: jax.Array  # I (1 unless discount_accumulator)
+    key: jax.Array
+    step: jax.Array  # int32: updates applied so far
+    skips_in_row: jax.Array  # int32
+    skips_total: jax.Array  # int32
+    restores: jax.Array  # int32
+
+
+def _zeros(tree):
+    return jax.tree.map(jnp.zeros_like, tree)
+
+
+def _tree_all_finite(tree) -> jax.Array:
+    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(leaf)) for leaf in jax.tree.leaves(tree)]))
+
+
+def _axpy(a, x, y):
+    """a·x + y over matching PyTrees."""
+    return jax.tree.map(lambda xi, yi: a * xi + yi, x, y)
+
+
+@dataclass(frozen=True, eq=False)
+class Agent:
+    """Static description of an RTRRL agent. Build with `Agent.create`."""
+
+    policy: TanhGaussian
+    config: AgentConfig
+    obs_size: int
+    cell: str
+    hidden_size: int
+    cell_options: tuple = ()
+
+    @classmethod
+    def create(cls, obs_size, low, high, *, cell="lru", hidden_size=64, config=None, **cell_options):
+        policy = TanhGaussian(tuple(float(v) for v in low), tuple(float(v) for v in high))
+        return cls(policy, config or AgentConfig(), obs_size, cell, hidden_size, tuple(sorted(cell_options.items())))
+
+    @property
+    def rule_actor(self) -> UpdateRule:
+        c = self.config
+        return UpdateRule(c.actor_lr, adam=c.adam, clip_norm=c.clip_norm)
+
+    @property
+    def rule_critic(self) -> UpdateRule:
+        c = self.config
+        return UpdateRule(c.critic_lr, adam=c.adam, clip_norm=c.clip_norm)
+
+    # -- construction -----------------------------------------------------------------------------
+    def new_actor(self, key, dtype=jnp.float32) -> RecurrentNet:
+        return RecurrentNet.build(
+            self.cell, self.obs_size, self.hidden_size, 2 * self.policy.action_size, key=key,
+            readout_scale=0.1, dtype=dtype, **dict(self.cell_options),
+        )
+
+    def new_critic(self, key, dtype=jnp.float32) -> RecurrentNet:
+        return RecurrentNet.build(
+            self.cell, self.obs_size, self.hidden_size, 1, key=key, readout_scale=0.1, dtype=dtype,
+            **dict(self.cell_options),
+        )
+
+    def init(self, key, actor: RecurrentNet | None = None, dtype=jnp.float32) -> AgentState:
+        """A fresh agent state; `actor` is a pretrained actor to fine-tune (θ_pre = its parameters)."""
+        k_actor, k_critic, k_fa, k_fc, k_run = jax.random.split(key, 5)
+        actor = actor if actor is not None else self.new_actor(k_actor, dtype)
+        critic = self.new_critic(k_critic, dtype)
+        blank = lambda net: Recurrent(
+            net.cell.init_state(), net.cell.init_traces(), jnp.zeros(self.obs_size, dtype), jnp.zeros(net.out_size, dtype)
+        )
+        i32 = lambda v: jnp.asarray(v, jnp.int32)
+        return AgentState(
+            actor=actor, critic=critic, actor_pre=actor, good=(actor, critic),
+            actor_feedback=actor.feedback_matrix(k_fa), critic_feedback=critic.feedback_matrix(k_fc),
+            actor_rec=blank(actor), critic_rec=blank(critic),
+            e_actor=_zeros(actor), e_critic=_zeros(critic),
+            opt_actor=self.rule_actor.init(actor), opt_critic=self.rule_critic.init(critic),
+            u=jnp.zeros(self.policy.action_size, dtype), discount=jnp.ones((), dtype), key=k_run,
+            step=i32(0), skips_in_row=i32(0), skips_total=i32(0), restores=i32(0),
+        )
+
+    # -- pieces of the step ---------------------------------------------------------------------
+    @staticmethod
+    def _advance(net: RecurrentNet, rec: Recurrent, x, reset) -> Recurrent:
+        state, traces, z = net.step_traced(rec.state, rec.traces, x, reset)
+        return Recurrent(state, traces, x, z)
+
+    def _restart(self, s: AgentState, x) -> tuple[Recurrent, Recurrent]:
+        """Both networks at the first observation x of an episode."""
+        fresh = lambda net: Recurrent(net.cell.init_state(), net.cell.init_traces(), x, jnp.zeros(net.out_size, x.dtype))
+        return (
+            self._advance(s.actor, fresh(s.actor), x, True),
+            self._advance(s.critic, fresh(s.critic), x, True),
+        )
+
+    def _sample(self, s: AgentState, actor_rec: Recurrent):
+        key, k = jax.random.split(s.key)
+        u = self.policy.sample(k, actor_rec.z)
+        return u, key
+
+    def _action(self, u):
+        a = self.policy.squash(u)
+        return jnp.where(jnp.isfinite(a), a, self.policy.squash(jnp.zeros_like(u)))
+
+    def begin(self, s: AgentState, x) -> tuple[AgentState, jax.Array]:
+        """Observe the first observation of a run; returns the first action."""
+        actor_rec, critic_rec = self._restart(s, x)
+        u, key = self._sample(s, actor_rec)
+        s = s._replace(actor_rec=actor_rec, critic_rec=critic_rec, u=u, key=key, discount=jnp.ones_like(s.discount))
+        return s, self._action(u)
+
+    def actor_gradients(self, s: AgentState):
+        """(∇θ_A log π(a_t | h_A,t), ∇θ_A H_t) through the actor's traces, u_t held constant."""
+        rec, u = s.actor_rec, jax.lax.stop_gradient(s.u)
+        dz_logp = jax.grad(self.policy.log_prob)(rec.z, u)
+        g_logp = s.actor.grads(rec.state, rec.traces, rec.x, dz_logp, s.actor_feedback)
+        if self.config.entropy == 0.0:
+            return g_logp, None
+        dz_ent = jax.grad(self.policy.entropy)(rec.z)
+        return g_logp, s.actor.grads(rec.state, rec.traces, rec.x, dz_ent, s.actor_feedback)
+
+    def critic_gradient(self, s: AgentState):
+        """∇θ_C v̂(h_C,t) through the critic's traces."""
+        rec = s.critic_rec
+        return s.critic.grads(rec.state, rec.traces, rec.x, jnp.ones(1, rec.z.dtype), s.critic_feedback)
+
+    def penalty_gradient(self, actor: RecurrentNet, actor_pre: RecurrentNet):
+        """∇θ of β‖θ − θ_pre‖² (or β·sqrt(‖θ − θ_pre‖² + ε²))."""
+        diff = jax.tree.map(jnp.subtract, actor, actor_pre)
+        c = self.config
+        if c.penalty_eps is None:
+            return jax.tree.map(lambda d: 2.0 * c.penalty * d, diff)
+        norm = jnp.sqrt(sum(jnp.sum(d**2) for d in jax.tree.leaves(diff)) + c.penalty_eps**2)
+        return jax.tree.map(lambda d: c.penalty * d / norm, diff)
+
+    # -- the step ---------------------------------------------------------------------------------
+    def step(self, s: AgentState, x_next, reward, terminated, truncated, x_start):
+        """One RTRRL update for the transition into x_next; returns (state, next action, metrics)."""
+        c = self.config
+        done = jnp.logical_or(terminated, truncated)
+        # forward passes at the current parameters
+        critic_next = self._advance(s.critic, s.critic_rec, x_next, False)
+        v_now, v_next = s.critic_rec.z[0], critic_next.z[0]
+        td = reward + c.gamma * (1.0 - terminated.astype(v_next.dtype)) * v_next - v_now
+        # eligibility traces
+        g_logp, g_ent = self.actor_gradients(s)
+        e_actor = _axpy(c.gamma * c.lambda_actor, s.e_actor, g_logp)
+        e_critic = _axpy(c.gamma * c.lambda_critic, s.e_critic, self.critic_gradient(s))
+        # updates (ascent directions)
+        d_critic = jax.tree.map(lambda e: td * e, e_critic)
+        d_actor = jax.tree.map(lambda e: s.discount * td * e, e_actor)
+        if g_ent is not None:
+            d_actor = _axpy(c.entropy, g_ent, d_actor)
+        if c.penalty > 0.0:
+            d_actor = _axpy(-1.0, self.penalty_gradient(s.actor, s.actor_pre), d_actor)
+        actor, opt_actor, lr_actor = self.rule_actor.apply(s.actor, d_actor, s.opt_actor, s.step)
+        critic, opt_critic, _ = self.rule_critic.apply(s.critic, d_critic, s.opt_critic, s.step)
+        actor, critic = _project(actor), _project(critic)
+
+        ok = _tree_all_finite((actor, critic, td))
+        skips_in_row = jnp.where(ok, 0, s.skips_in_row + 1)
+        restore = skips_in_row >= c.max_skips
+        keep = lambda new, old: jax.tree.map(lambda n, o: jnp.where(ok, n, o), new, old)
+        actor, critic = keep(actor, s.actor), keep(critic, s.critic)
+        opt_actor, opt_critic = keep(opt_actor, s.opt_actor), keep(opt_critic, s.opt_critic)
+        e_actor, e_critic = keep(e_actor, s.e_actor), keep(e_critic, s.e_critic)
+        actor, critic = jax.tree.map(lambda g, p: jnp.where(restore, g, p), s.good, (actor, critic))
+
+        # next time step: continue, or restart both networks at x_start
+        restart = jnp.logical_or(done, restore)
+        actor_cont = self._advance(s.actor, s.actor_rec, x_next, False)
+        actor_rec, critic_rec = jax.lax.cond(
+            restart,
+            lambda: self._restart(s._replace(actor=actor, critic=critic), x_start),
+            lambda: (actor_cont, critic_next),
+        )
+        clear = lambda tree: jax.tree.map(lambda t: jnp.where(restart, jnp.zeros_like(t), t), tree)
+        e_actor, e_critic = clear(e_actor), clear(e_critic)
+        good = jax.tree.map(
+            lambda new, old: jnp.where(jnp.logical_and(done, ok), new, old), (actor, critic), s.good
+        )
+        discount = jnp.where(restart, 1.0, s.discount * c.gamma) if c.discount_accumulator else s.discount
+
+        s = s._replace(
+            actor=actor, critic=critic, good=good, actor_rec=actor_rec, critic_rec=critic_rec,
+            e_actor=e_actor, e_critic=e_critic, opt_actor=opt_actor, opt_critic=opt_critic, discount=discount,
+            step=s.step + ok.astype(jnp.int32), skips_in_row=jnp.where(restore, 0, skips_in_row),
+            skips_total=s.skips_total + (~ok).astype(jnp.int32), restores=s.restores + restore.astype(jnp.int32),
+        )
+        u, key = self._sample(s, actor_rec)
+        s = s._replace(u=u, key=key)
+        metrics = jnp.stack(
+            [td, v_now, self.policy.entropy(s.actor_rec.z), (~ok), restore, lr_actor, done]
+        ).astype(td.dtype)
+        return s, self._action(u), metrics
+
+    def compile(self, example: AgentState) -> "CompiledAgent":
+        return CompiledAgent.build(self, example)
+
+
+def _project(net: RecurrentNet) -> RecurrentNet:
+    return eqx.tree_at(lambda n: n.cell, net, net.cell.project())
+
+
+@dataclass(frozen=True, eq=False)
+class CompiledAgent:
+    """The agent's per-step functions over flat, donated buffers (`rtrrl.flat`)."""
+
+    agent: Agent
+    flat: Flattener
+    begin: Any  # (Buffers, x) -> (Buffers, action)
+    step: Any  # (Buffers, x_next, r, term, trunc, x_start) -> (Buffers, action, metrics)
+
+    @classmethod
+    def build(cls, agent: Agent, example: AgentState) -> "CompiledAgent":
+        flat = Flattener.of(example)
+
+        def begin(buffers, x):
+            s, a = agent.begin(flat.unpack(buffers), x)
+            return flat.pack(s), a
+
+        def step(buffers, x_next, reward, terminated, truncated, x_start):
+            s, a, m = agent.step(flat.unpack(buffers), x_next, reward, terminated, truncated, x_start)
+            return flat.pack(s), a, m
+
+        return cls(agent, flat, jax.jit(begin, donate_argnums=0), jax.jit(step, donate_argnums=0))
+
+    def pack(self, s: AgentState) -> Buffers:
+        return self.flat.pack(s)
+
+    def unpack(self, buffers: Buffers) -> AgentState:
+        return self.flat.unpack(buffers)
+
+
+def as_numpy_metrics(metrics) -> dict[str, np.ndarray]:
+    """Per-step metrics (…, len(STEP_METRICS)) as named arrays."""
+    m = np.asarray(metrics)
+    return {name: m[..., i] for i, name in enumerate(STEP_METRICS)}

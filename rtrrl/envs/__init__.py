@@ -1,0 +1,1 @@
+"""Environments: CarRacing wrappers, the LineTracking simulator and small diagnostic tasks."""

@@ -1,0 +1,1 @@
+"""Training loops: behaviour cloning (offline) and RTRRL fine-tuning (online)."""

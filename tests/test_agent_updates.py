@@ -1,0 +1,104 @@
+"""The agent's update rule: penalty, entropy bonus, schedules, the non-finite guard and the flat step."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from rtrrl.agent import STEP_METRICS, Agent, AgentConfig
+from rtrrl.optim import Schedule
+
+F = jnp.bool_(False)
+
+
+def make(config, cell="lru", obs=3):
+    agent = Agent.create(obs, [-1.0, 0.0], [1.0, 1.0], cell=cell, hidden_size=8, config=config)
+    s = agent.init(jax.random.PRNGKey(0))
+    s, _ = agent.begin(s, jnp.ones(obs))
+    return agent, s
+
+
+def flat_params(net):
+    return jnp.concatenate([leaf.ravel() for leaf in jax.tree.leaves(net)])
+
+
+def test_penalty_gradient_is_the_gradient_of_the_squared_distance():
+    agent, s = make(AgentConfig(penalty=0.3))
+    moved = jax.tree.map(lambda p: p + 0.1 * jnp.cos(p), s.actor)
+    expected = jax.grad(lambda a: 0.3 * sum(jnp.sum((x - y) ** 2) for x, y in
+                                            zip(jax.tree.leaves(a), jax.tree.leaves(s.actor_pre))))(moved)
+    got = agent.penalty_gradient(moved, s.actor_pre)
+    np.testing.assert_allclose(flat_params(got), flat_params(expected), rtol=1e-5, atol=1e-7)
+
+
+def test_penalty_alone_pulls_the_actor_back_to_its_start():
+    config = AgentConfig(actor_lr=Schedule(0.5), critic_lr=Schedule(0.0), penalty=0.5, gamma=0.0)
+    agent, s = make(config)
+    s = s._replace(actor=jax.tree.map(lambda p: p + 0.2, s.actor))
+    reward = float(s.critic_rec.z[0])  # δ = r − v̂ = 0: only the penalty acts
+    before = float(jnp.linalg.norm(flat_params(s.actor) - flat_params(s.actor_pre)))
+    s, _, m = agent.step(s, jnp.ones(3), reward, F, F, jnp.ones(3))
+    assert abs(float(m[0])) < 1e-6
+    after = float(jnp.linalg.norm(flat_params(s.actor) - flat_params(s.actor_pre)))
+    np.testing.assert_allclose(after, before * (1 - 2 * 0.5 * 0.5), rtol=1e-4)
+
+
+def test_entropy_bonus_increases_entropy():
+    config = AgentConfig(actor_lr=Schedule(1e-2), critic_lr=Schedule(0.0), penalty=0.0, entropy=1.0, gamma=0.0)
+    agent, s = make(config)
+    rec = s.actor_rec
+    reward = float(s.critic_rec.z[0])
+    s2, _, _ = agent.step(s, jnp.ones(3), reward, F, F, jnp.ones(3))
+    z_before = s.actor.readout(s.actor.cell.output(rec.state, rec.x))
+    z_after = s2.actor.readout(s2.actor.cell.output(rec.state, rec.x))
+    assert float(agent.policy.entropy(z_after)) > float(agent.policy.entropy(z_before)) + 1e-4
+
+
+def test_warmup_and_decay_schedules():
+    sched = Schedule(1e-3, warmup_steps=100, decay="linear", decay_steps=1000, final_fraction=0.0).optax()
+    np.testing.assert_allclose([sched(0), sched(50), sched(100), sched(600), sched(1100)],
+                               [0.0, 5e-4, 1e-3, 5e-4, 0.0], atol=1e-9)
+    with pytest.raises(ValueError, match="learning rate"):
+        Schedule(-1.0)
+
+
+def test_agent_config_rejects_out_of_range_values():
+    with pytest.raises(ValueError, match="lambda_actor"):
+        AgentConfig(lambda_actor=1.5)
+    with pytest.raises(ValueError, match="penalty"):
+        AgentConfig(penalty=-1.0)
+
+
+def test_non_finite_steps_are_skipped_then_parameters_restored():
+    agent, s = make(AgentConfig(actor_lr=Schedule(1e-3), critic_lr=Schedule(1e-3), max_skips=3))
+    good_actor = flat_params(s.actor)
+    step = jax.jit(agent.step)
+    x = jnp.ones(3)
+    s, _, _ = step(s, x, 1.0, F, F, x)  # one finite step: parameters move
+    moved_actor = flat_params(s.actor)
+    assert not np.allclose(moved_actor, good_actor)
+    for i in range(2):
+        s, a, m = step(s, x, jnp.nan, F, F, x)
+        assert bool(m[STEP_METRICS.index("skipped")]) and not bool(m[STEP_METRICS.index("restored")])
+        np.testing.assert_array_equal(flat_params(s.actor), moved_actor)  # the bad update was not applied
+        assert np.all(np.isfinite(np.asarray(a)))
+    s, a, m = step(s, x, jnp.nan, F, F, x)  # third skip in a row: back to the last good snapshot
+    assert bool(m[STEP_METRICS.index("restored")])
+    np.testing.assert_array_equal(flat_params(s.actor), good_actor)
+    assert int(s.skips_total) == 3 and int(s.restores) == 1 and int(s.skips_in_row) == 0
+    s, _, m = step(s, x, 1.0, F, F, x)
+    assert not bool(m[STEP_METRICS.index("skipped")]) and np.all(np.isfinite(flat_params(s.actor)))
+
+
+@pytest.mark.parametrize("cell", ["ctrnn", "lru", "lrcssm"])
+def test_flat_compiled_step_matches_the_pytree_step(cell):
+    agent, s = make(AgentConfig(actor_lr=Schedule(1e-3), critic_lr=Schedule(1e-3), adam=True), cell=cell)
+    compiled = agent.compile(s)
+    buffers = compiled.pack(s)
+    x = jnp.linspace(-1, 1, 3)
+    for t in range(3):
+        buffers, a_flat, m_flat = compiled.step(buffers, x * t, 0.5, F, jnp.bool_(t == 1), -x)
+        s, a, m = agent.step(s, x * t, 0.5, F, jnp.bool_(t == 1), -x)
+        np.testing.assert_allclose(a_flat, a, rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(m_flat, m, rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(flat_params(compiled.unpack(buffers).actor), flat_params(s.actor), rtol=1e-5, atol=1e-6)

@@ -1,0 +1,71 @@
+"""The tanh-Gaussian policy on an asymmetric box: a proper density, correct samples, useful gradients."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from rtrrl.policy import TanhGaussian
+
+BOX = TanhGaussian((-0.5,), (2.0,))
+Z = jnp.array([0.4, -0.3])  # head output (μ, s) for one action dimension
+
+
+def density(policy, z, a):
+    """π(a) from log_prob, via u = atanh of the box-normalised action."""
+    low, high = np.asarray(policy.low), np.asarray(policy.high)
+    u = np.arctanh(2.0 * (a - low) / (high - low) - 1.0)
+    return np.exp(np.asarray(jax.vmap(lambda ui: policy.log_prob(z, ui))(jnp.asarray(u)[:, None])))
+
+
+def test_density_integrates_to_one_on_the_box():
+    a = np.linspace(-0.5, 2.0, 200_001)[1:-1]
+    p = density(BOX, Z, a)
+    assert abs(np.trapezoid(p, a) - 1.0) < 2e-3
+
+
+def test_density_matches_a_histogram_of_samples():
+    keys = jax.random.split(jax.random.PRNGKey(0), 200_000)
+    a = np.asarray(jax.vmap(lambda k: BOX.squash(BOX.sample(k, Z)))(keys))[:, 0]
+    assert a.min() >= -0.5 and a.max() <= 2.0
+    counts, edges = np.histogram(a, bins=25, range=(-0.5, 2.0), density=True)
+    centres = 0.5 * (edges[1:] + edges[:-1])
+    inner = slice(1, -1)  # the end bins hold the density's steep edges
+    np.testing.assert_allclose(counts[inner], density(BOX, Z, centres)[inner], rtol=0.06)
+
+
+def test_log_prob_sums_over_dimensions():
+    policy = TanhGaussian((-1.0, 0.0), (1.0, 3.0))
+    z, u = jnp.array([0.1, -0.2, 0.3, 0.5]), jnp.array([0.2, -0.4])
+    p0 = TanhGaussian((-1.0,), (1.0,)).log_prob(z[jnp.array([0, 2])], u[:1])
+    p1 = TanhGaussian((0.0,), (3.0,)).log_prob(z[jnp.array([1, 3])], u[1:])
+    np.testing.assert_allclose(policy.log_prob(z, u), p0 + p1, rtol=1e-6)
+
+
+def test_mean_gradient_of_log_prob_is_the_gaussian_score():
+    """With u held constant, ∂ log π/∂μ = (u − μ)/σ² ≠ 0 (a reparameterised u would give 0)."""
+    u = jnp.array([1.3])
+    grad_mu = jax.grad(BOX.log_prob)(Z, u)[0]
+    mu, sigma = BOX.split(Z)
+    np.testing.assert_allclose(grad_mu, ((u - mu) / sigma**2)[0], rtol=1e-5)
+    assert abs(float(grad_mu)) > 0.1
+
+
+def test_mode_is_inside_an_asymmetric_box():
+    policy = TanhGaussian((-1.0, 0.0, 0.0), (1.0, 1.0, 0.2))
+    for mu in ([-50.0, 50.0, 0.0], [3.0, -3.0, 0.1]):
+        a = np.asarray(policy.mode(jnp.array(mu + [0.0, 0.0, 0.0])))
+        assert np.all(a >= np.asarray(policy.low)) and np.all(a <= np.asarray(policy.high))
+    np.testing.assert_allclose(policy.mode(jnp.zeros(6)), [0.0, 0.5, 0.1], atol=1e-7)
+
+
+def test_sigma_is_bounded():
+    mu, sigma = BOX.split(jnp.array([0.0, -1e3]))
+    assert float(sigma[0]) == pytest.approx(BOX.sigma_min)
+    _, sigma = BOX.split(jnp.array([0.0, 1e3]))
+    assert float(sigma[0]) == pytest.approx(BOX.sigma_max)
+
+
+def test_invalid_box_is_rejected():
+    with pytest.raises(ValueError, match="low < high"):
+        TanhGaussian((1.0,), (0.0,))

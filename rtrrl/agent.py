@@ -24,7 +24,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -246,7 +245,7 @@ class Agent:
             d_actor = _axpy(-1.0, self.penalty_gradient(s.actor, s.actor_pre), d_actor)
         actor, opt_actor, lr_actor = self.rule_actor.apply(s.actor, d_actor, s.opt_actor, s.step)
         critic, opt_critic, _ = self.rule_critic.apply(s.critic, d_critic, s.opt_critic, s.step)
-        actor, critic = _project(actor), _project(critic)
+        actor, critic = actor.project(), critic.project()
 
         ok = _tree_all_finite((actor, critic, td))
         skips_in_row = jnp.where(ok, 0, s.skips_in_row + 1)
@@ -287,10 +286,6 @@ class Agent:
 
     def compile(self, example: AgentState) -> "CompiledAgent":
         return CompiledAgent.build(self, example)
-
-
-def _project(net: RecurrentNet) -> RecurrentNet:
-    return eqx.tree_at(lambda n: n.cell, net, net.cell.project())
 
 
 @dataclass(frozen=True, eq=False)

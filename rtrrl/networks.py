@@ -36,6 +36,10 @@ class RecurrentNet(eqx.Module):
     def out_size(self) -> int:
         return self.readout.out_features
 
+    def project(self) -> "RecurrentNet":
+        """Parameters back into their valid set (e.g. the CT-RNN's τ ≥ 1) after an update."""
+        return eqx.tree_at(lambda n: n.cell, self, self.cell.project())
+
     def feedback_matrix(self, key: jax.Array) -> jax.Array | None:
         """Fixed random B (H×K) for approximate cells, else None (the exact Wᵀ is used)."""
         if self.cell.exact:

@@ -284,8 +284,8 @@ class Agent:
         ).astype(td.dtype)
         return s, self._action(u), metrics
 
-    def compile(self, example: AgentState) -> "CompiledAgent":
-        return CompiledAgent.build(self, example)
+    def compile(self, example: AgentState, encode=None) -> "CompiledAgent":
+        return CompiledAgent.build(self, example, encode)
 
 
 @dataclass(frozen=True, eq=False)
@@ -294,18 +294,24 @@ class CompiledAgent:
 
     agent: Agent
     flat: Flattener
-    begin: Any  # (Buffers, x) -> (Buffers, action)
-    step: Any  # (Buffers, x_next, r, term, trunc, x_start) -> (Buffers, action, metrics)
+    begin: Any  # (Buffers, obs) -> (Buffers, action)
+    step: Any  # (Buffers, obs_next, r, term, trunc, obs_start) -> (Buffers, action, metrics)
 
     @classmethod
-    def build(cls, agent: Agent, example: AgentState) -> "CompiledAgent":
+    def build(cls, agent: Agent, example: AgentState, encode=None) -> "CompiledAgent":
+        """`encode` (obs → x, e.g. a frozen CNN encoder) runs inside the jitted functions."""
         flat = Flattener.of(example)
+        encode = encode or (lambda obs: obs)
 
-        def begin(buffers, x):
-            s, a = agent.begin(flat.unpack(buffers), x)
+        def begin(buffers, obs):
+            s, a = agent.begin(flat.unpack(buffers), encode(obs))
             return flat.pack(s), a
 
-        def step(buffers, x_next, reward, terminated, truncated, x_start):
+        def step(buffers, obs_next, reward, terminated, truncated, obs_start):
+            x_next = encode(obs_next)
+            # the new episode's first observation is only encoded when there is one
+            done = jnp.logical_or(terminated, truncated)
+            x_start = jax.lax.cond(done, encode, lambda _: x_next, obs_start)
             s, a, m = agent.step(flat.unpack(buffers), x_next, reward, terminated, truncated, x_start)
             return flat.pack(s), a, m
 

@@ -42,7 +42,10 @@ class BCConfig:
 
 
 class BCModel(eqx.Module):
-    """Optional encoder (o → x) and decoder (x → ô) around the recurrent actor."""
+    """Optional encoder (o → x) and decoder around the recurrent actor.
+
+    A decoder provides `reconstruction_error(o, x)` (e.g. `rtrrl.autoencoder.PooledDecoder`).
+    """
 
     actor: RecurrentNet
     encoder: eqx.Module | None = None
@@ -92,8 +95,13 @@ def window_loss(model: BCModel, policy: TanhGaussian, obs, u, rec_weight: float)
     nll = -jnp.mean(jax.vmap(policy.log_prob)(zs, u))
     if model.decoder is None:
         return nll, (nll, jnp.zeros(()))
-    rec = jnp.mean((jax.vmap(model.decoder)(xs) - obs) ** 2)
+    rec = jnp.mean(jax.vmap(model.decoder.reconstruction_error)(obs, xs))
     return nll + rec_weight * rec, (nll, rec)
+
+
+def as_input(obs: jax.Array) -> jax.Array:
+    """uint8 frames → float32 in [0, 1]; anything else unchanged."""
+    return obs.astype(jnp.float32) / 255.0 if obs.dtype == jnp.uint8 else obs
 
 
 def train_bc(
@@ -114,6 +122,7 @@ def train_bc(
     opt_state = optimizer.init(eqx.filter(model, eqx.is_inexact_array))
 
     def batch_loss(m, obs, u):
+        obs = as_input(obs)
         losses, parts = jax.vmap(lambda o, a: window_loss(m, policy, o, a, config.rec_weight))(obs, u)
         return jnp.mean(losses), jax.tree.map(jnp.mean, parts)
 

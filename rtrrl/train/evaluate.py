@@ -33,7 +33,6 @@ def evaluate(
     *,
     encode: Callable | None = None,
     record: Callable[[object, dict], dict] | None = None,
-    max_steps: int | None = None,
 ) -> list[dict]:
     """Per seed: {"seed", "return", "steps", "info": summed numeric info, "trace": [record(env, info) per step]}."""
     act = mode_policy(actor, policy, encode)
@@ -42,7 +41,7 @@ def evaluate(
         obs, _ = env.reset(seed=int(seed))
         state, done, ret, steps, sums, trace = actor.cell.init_state(), False, 0.0, 0, {}, []
         reset = True
-        while not done and (max_steps is None or steps < max_steps):
+        while not done:
             state, action = act(state, jnp.asarray(obs, jnp.float32), reset)
             reset = False
             obs, reward, terminated, truncated, info = env.step(np.asarray(action))

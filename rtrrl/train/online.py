@@ -1,14 +1,15 @@
 """The online RTRRL loop: one jitted agent update per environment step.
 
-The loop is environment-agnostic: `encode` maps a raw observation to the agent's input (identity for
-vector tasks; a frozen CNN for pixels). Per step the host does only what it must: hand the action to
-the environment and the next observation back.
+The loop is environment-agnostic (any encoder runs inside the compiled agent step). Per step the host does
+only what it must: hand the action to the environment and the next observation back.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 from typing import Callable
+
+import time
 
 import jax.numpy as jnp
 import numpy as np
@@ -25,18 +26,31 @@ class EpisodeLog:
     ret: float = 0.0
     info_sums: dict = field(default_factory=dict)
     metric_sums: np.ndarray = field(default_factory=lambda: np.zeros(len(STEP_METRICS)))
+    td_abs_sum: float = 0.0
+    agent_seconds: float = 0.0
+    env_seconds: float = 0.0
+    trace: list = field(default_factory=list)
+    finished: bool | None = None
 
     def add(self, reward: float, metrics: np.ndarray, info: dict, summed_info: tuple[str, ...]):
         self.steps += 1
         self.ret += reward
         self.metric_sums += metrics
+        self.td_abs_sum += abs(float(metrics[0]))
         for k in summed_info:
             if k in info:
                 self.info_sums[k] = self.info_sums.get(k, 0.0) + float(info[k])
+        if "lap_finished" in info:
+            self.finished = bool(info["lap_finished"])
 
     def summary(self) -> dict:
-        means = {f"mean_{k}": v / max(self.steps, 1) for k, v in zip(STEP_METRICS, self.metric_sums)}
-        return {"return": self.ret, "steps": self.steps, **self.info_sums, **means}
+        n = max(self.steps, 1)
+        means = {f"mean_{k}": v / n for k, v in zip(STEP_METRICS, self.metric_sums)}
+        return {
+            "return": self.ret, "steps": self.steps, "lap_finished": bool(self.finished), **self.info_sums, **means,
+            "mean_abs_td_error": self.td_abs_sum / n, "agent_seconds": self.agent_seconds,
+            "env_seconds": self.env_seconds,
+        }
 
 
 def run_online(
@@ -47,32 +61,43 @@ def run_online(
     steps: int | None = None,
     episodes: int | None = None,
     seed: int = 0,
-    encode: Callable = lambda o: jnp.asarray(o, jnp.float32),
+    reset_seed: int | None = None,
     summed_info: tuple[str, ...] = (),
-    on_episode: Callable[[int, dict, Buffers], None] | None = None,
+    record: Callable | None = None,
+    on_episode: Callable[[int, dict, list, Buffers], None] | None = None,
 ) -> tuple[Buffers, list[dict]]:
-    """Fine-tune online for `steps` env steps or `episodes` episodes; returns (buffers, per-episode logs)."""
+    """Fine-tune online for `steps` env steps or `episodes` episodes; returns (buffers, per-episode summaries).
+
+    Every episode after the first starts with `env.reset(seed=reset_seed)` (a fixed track when set, else
+    the environment's own sequence). `record(env, info)` is stored per step in the episode's trace, which
+    `on_episode(index, summary, trace, buffers)` receives at each episode end.
+    """
     if (steps is None) == (episodes is None):
         raise ValueError("give exactly one of steps or episodes")
-    obs, _ = env.reset(seed=seed)
-    x = encode(obs)
-    buffers, action = agent.begin(buffers, x)
+    obs, _ = env.reset(seed=seed if reset_seed is None else reset_seed)
+    buffers, action = agent.begin(buffers, jnp.asarray(obs, jnp.float32))
     logs, current, t = [], EpisodeLog(), 0
     while (steps is None or t < steps) and (episodes is None or len(logs) < episodes):
+        t0 = time.perf_counter()
         obs, reward, terminated, truncated, info = env.step(np.asarray(action))
-        x_next = encode(obs)
-        x_start = x_next
+        if record is not None:
+            current.trace.append(record(env, info))
+        obs_next = obs_start = obs
         if terminated or truncated:
-            obs, _ = env.reset()
-            x_start = encode(obs)
+            obs_start, _ = env.reset(seed=reset_seed)
+        t1 = time.perf_counter()
         buffers, action, metrics = agent.step(
-            buffers, x_next, jnp.float32(reward), jnp.bool_(terminated), jnp.bool_(truncated), x_start
+            buffers, jnp.asarray(obs_next, jnp.float32), jnp.float32(reward), jnp.bool_(terminated),
+            jnp.bool_(truncated), jnp.asarray(obs_start, jnp.float32),
         )
-        current.add(float(reward), np.asarray(metrics), info, summed_info)
+        metrics = np.asarray(metrics)  # waits for the step: the next action is ready too
+        current.agent_seconds += time.perf_counter() - t1
+        current.env_seconds += t1 - t0
+        current.add(float(reward), metrics, info, summed_info)
         t += 1
         if terminated or truncated:
             logs.append(current.summary())
             if on_episode is not None:
-                on_episode(len(logs) - 1, logs[-1], buffers)
+                on_episode(len(logs) - 1, logs[-1], current.trace, buffers)
             current = EpisodeLog()
     return buffers, logs

@@ -1,0 +1,75 @@
+"""Behaviour-cloning pretraining of CNN autoencoder + recurrent policy from CarRacing demonstrations.
+
+    python experiments/pretrain.py --demos data/carracing/demos --cell lru --seed 0 \
+        --out checkpoints/pretrain/lru_0.eqx --history metrics/pretrain/lru_0.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import jax
+from tqdm import tqdm
+
+from rtrrl.cells import CELLS
+from rtrrl.checkpoint import ModelSpec, save_model
+from rtrrl.data.carracing_demos import load_directory
+from rtrrl.envs.carracing import ACTION_HIGH, ACTION_LOW
+from rtrrl.train.bc import BCConfig, train_bc
+
+
+def add_model_arguments(parser: argparse.ArgumentParser):
+    parser.add_argument("--cell", choices=sorted(CELLS), required=True)
+    parser.add_argument("--hidden", type=int, default=64)
+    parser.add_argument("--latent", type=int, default=32)
+    parser.add_argument("--ctrnn-rule", choices=["rflo", "rtrl"], default="rflo")
+
+
+def model_spec(args, obs_shape) -> ModelSpec:
+    options = {"rule": args.ctrnn_rule} if args.cell == "ctrnn" else {}
+    return ModelSpec(args.cell, args.hidden, ACTION_LOW, ACTION_HIGH, tuple(obs_shape), latent=args.latent,
+                     cell_options=options)
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--demos", type=Path, required=True, help="folder of episode_*.npz demonstrations")
+    parser.add_argument("--out", type=Path, required=True, help="checkpoint file to write")
+    parser.add_argument("--history", type=Path, help="JSON file for the per-epoch losses")
+    parser.add_argument("--seed", type=int, default=0)
+    add_model_arguments(parser)
+    parser.add_argument("--epochs", type=int, default=20)
+    parser.add_argument("--lr", type=float, default=1e-3)
+    parser.add_argument("--seq-len", type=int, default=32)
+    parser.add_argument("--batch-size", type=int, default=8)
+    parser.add_argument("--rec-weight", type=float, default=1.0, help="η_rec, weight of the reconstruction loss")
+    parser.add_argument("--val-fraction", type=float, default=0.1)
+    args = parser.parse_args(argv)
+
+    episodes = load_directory(args.demos)
+    spec = model_spec(args, episodes[0].obs.shape[1:])
+    config = BCConfig(epochs=args.epochs, lr=args.lr, seq_len=args.seq_len, batch_size=args.batch_size,
+                      val_fraction=args.val_fraction, rec_weight=args.rec_weight)
+    key_model, key_train = jax.random.split(jax.random.PRNGKey(args.seed))
+    bar = tqdm(total=config.epochs, desc=f"pretrain {args.cell} seed {args.seed}", unit="epoch")
+
+    def on_epoch(epoch, row):
+        bar.update(1)
+        bar.set_postfix(train=f"{row['train_loss']:.3f}", val=f"{row.get('val_loss', float('nan')):.3f}")
+
+    model, history = train_bc(spec.build(key_model), spec.policy, [(e.obs, e.action) for e in episodes], config,
+                              key=key_train, on_epoch=on_epoch)
+    bar.close()
+    meta = {"stage": "pretrain", "seed": args.seed, "demos": str(args.demos), "history": history,
+            "bc": config.__dict__}
+    save_model(args.out, spec, model, meta)
+    if args.history:
+        args.history.parent.mkdir(parents=True, exist_ok=True)
+        args.history.write_text(json.dumps(history, indent=1))
+    print(f"wrote {args.out} (final val loss {history[-1].get('val_loss', float('nan')):.4f})")
+
+
+if __name__ == "__main__":
+    main()

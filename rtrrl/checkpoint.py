@@ -1,0 +1,137 @@
+"""Model checkpoints: the architecture (`ModelSpec`) and the weights, in one file.
+
+File layout: 8-byte little-endian header length, a UTF-8 JSON header {"format", "spec", "meta"}, then
+`equinox.tree_serialise_leaves` bytes. Loading rebuilds the model skeleton from the stored spec, so a
+checkpoint needs no code-side configuration; `expect=` turns an architecture mismatch into a clear
+error. Writes are atomic (temporary file + rename) and refuse non-finite weights.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+import struct
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from rtrrl.autoencoder import ConvEncoder, PooledDecoder
+from rtrrl.networks import RecurrentNet
+from rtrrl.policy import TanhGaussian
+from rtrrl.train.bc import BCModel
+
+FORMAT = "rtrrl-model-v1"
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that is missing, corrupt, or written for another architecture."""
+
+
+@dataclass(frozen=True)
+class ModelSpec:
+    """Everything needed to rebuild a policy model: encoder/decoder (for frames) and the recurrent actor."""
+
+    cell: str
+    hidden: int
+    action_low: tuple[float, ...]
+    action_high: tuple[float, ...]
+    obs_shape: tuple[int, ...]  # (H, W, C) frames get a CNN autoencoder; (D,) vectors go in directly
+    latent: int = 32
+    pool: int = 4
+    cell_options: dict = field(default_factory=dict)
+
+    @property
+    def uses_frames(self) -> bool:
+        return len(self.obs_shape) == 3
+
+    @property
+    def policy(self) -> TanhGaussian:
+        return TanhGaussian(tuple(self.action_low), tuple(self.action_high))
+
+    @property
+    def input_size(self) -> int:
+        return self.latent if self.uses_frames else int(math.prod(self.obs_shape))
+
+    def build(self, key: jax.Array) -> BCModel:
+        k_enc, k_dec, k_actor = jax.random.split(key, 3)
+        actor = RecurrentNet.build(
+            self.cell, self.input_size, self.hidden, 2 * len(self.action_low), key=k_actor, readout_scale=0.1,
+            **self.cell_options,
+        )
+        if not self.uses_frames:
+            return BCModel(actor)
+        frame = tuple(self.obs_shape)
+        return BCModel(actor, ConvEncoder(frame, self.latent, key=k_enc), PooledDecoder(self.latent, frame, key=k_dec, pool=self.pool))
+
+    def to_json(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_json(cls, data: dict) -> "ModelSpec":
+        data = dict(data)
+        for name in ("action_low", "action_high", "obs_shape"):
+            data[name] = tuple(data[name])
+        return cls(**data)
+
+
+def _all_finite(tree) -> bool:
+    return all(bool(jnp.all(jnp.isfinite(leaf))) for leaf in jax.tree.leaves(eqx.filter(tree, eqx.is_inexact_array)))
+
+
+def save_model(path: Path, spec: ModelSpec, model: BCModel, meta: dict | None = None) -> Path:
+    if not _all_finite(model):
+        raise FloatingPointError(f"refusing to write non-finite weights to {path}")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    header = json.dumps({"format": FORMAT, "spec": spec.to_json(), "meta": meta or {}}).encode()
+    body = io.BytesIO()
+    eqx.tree_serialise_leaves(body, model)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_bytes(struct.pack("<Q", len(header)) + header + body.getvalue())
+    tmp.replace(path)
+    return path
+
+
+def read_header(path: Path) -> dict:
+    path = Path(path)
+    if not path.exists():
+        raise CheckpointError(f"{path}: checkpoint not found")
+    raw = path.read_bytes()
+    try:
+        (n,) = struct.unpack("<Q", raw[:8])
+        header = json.loads(raw[8 : 8 + n].decode())
+    except Exception as err:
+        raise CheckpointError(f"{path}: not an rtrrl checkpoint ({err})") from err
+    if header.get("format") != FORMAT:
+        raise CheckpointError(f"{path}: unknown checkpoint format {header.get('format')!r}, expected {FORMAT!r}")
+    return header
+
+
+def load_model(path: Path, expect: dict | None = None) -> tuple[ModelSpec, BCModel, dict]:
+    """(spec, model, meta). `expect` maps spec fields to required values (e.g. {"cell": "lru"})."""
+    path = Path(path)
+    header = read_header(path)
+    spec = ModelSpec.from_json(header["spec"])
+    for name, value in (expect or {}).items():
+        stored = getattr(spec, name)
+        if (tuple(stored) if isinstance(stored, (list, tuple)) else stored) != (
+            tuple(value) if isinstance(value, (list, tuple)) else value
+        ):
+            raise CheckpointError(f"{path}: written for {name}={stored!r}, but {name}={value!r} was expected")
+    (n,) = struct.unpack("<Q", path.read_bytes()[:8])
+    skeleton = spec.build(jax.random.PRNGKey(0))
+    try:
+        model = eqx.tree_deserialise_leaves(io.BytesIO(path.read_bytes()[8 + n :]), skeleton)
+    except Exception as err:
+        raise CheckpointError(f"{path}: weights do not match the stored architecture {spec} ({err})") from err
+    return spec, model, header["meta"]
+
+
+def numpy_tree(tree):
+    """A PyTree of numpy arrays (for logging and comparisons)."""
+    return jax.tree.map(np.asarray, tree)

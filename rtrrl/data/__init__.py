@@ -1,0 +1,1 @@
+"""Demonstration datasets: file formats, writers and validating loaders."""

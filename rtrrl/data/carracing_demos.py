@@ -1,0 +1,94 @@
+"""CarRacing demonstration episodes, one `.npz` file per episode.
+
+Fields (all required):
+
+| field        | dtype   | shape          | meaning                                           |
+|--------------|---------|----------------|---------------------------------------------------|
+| `obs`        | uint8   | (T, 96, 96, 3) | RGB frame seen before the action                  |
+| `action`     | float32 | (T, 3)         | steer ∈ [−1, 1], gas ∈ [0, 1], brake ∈ [0, 1]     |
+| `reward`     | float32 | (T,)           | the environment's standard reward after the action|
+| `track_seed` | int64   | ()             | seed of the track (`env.reset(seed=...)`)         |
+| `driver`     | str     | ()             | JSON: driver name and settings                    |
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+FRAME = (96, 96, 3)
+SCHEMA = {
+    "obs": (np.uint8, (None,) + FRAME),
+    "action": (np.float32, (None, 3)),
+    "reward": (np.float32, (None,)),
+    "track_seed": (np.int64, ()),
+    "driver": (np.str_, ()),
+}
+
+
+class DemoFormatError(ValueError):
+    """A demonstration file that does not follow the documented format."""
+
+
+@dataclass(frozen=True)
+class Episode:
+    obs: np.ndarray
+    action: np.ndarray
+    reward: np.ndarray
+    track_seed: int
+    driver: dict
+    path: Path | None = None
+
+    def __len__(self) -> int:
+        return len(self.obs)
+
+
+def save_episode(path: Path, episode: Episode) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp.npz")
+    np.savez_compressed(
+        tmp, obs=episode.obs.astype(np.uint8), action=episode.action.astype(np.float32),
+        reward=episode.reward.astype(np.float32), track_seed=np.int64(episode.track_seed),
+        driver=np.str_(json.dumps(episode.driver, sort_keys=True)),
+    )
+    tmp.replace(path)  # never leave a half-written episode under the final name
+    return path
+
+
+def load_episode(path: Path) -> Episode:
+    """Load and validate one episode; errors name the file and the field."""
+    path = Path(path)
+    try:
+        data = np.load(path, allow_pickle=False)
+    except Exception as err:
+        raise DemoFormatError(f"{path}: not a readable .npz file ({err})") from err
+    with data:
+        fields = {}
+        for name, (dtype, shape) in SCHEMA.items():
+            if name not in data.files:
+                raise DemoFormatError(f"{path}: field '{name}' is missing")
+            value = data[name]
+            if not np.issubdtype(value.dtype, dtype):
+                raise DemoFormatError(f"{path}: field '{name}' has dtype {value.dtype}, expected {np.dtype(dtype)}")
+            if len(value.shape) != len(shape) or any(s is not None and s != v for s, v in zip(shape, value.shape)):
+                want = "(" + ", ".join("T" if s is None else str(s) for s in shape) + ")"
+                raise DemoFormatError(f"{path}: field '{name}' has shape {value.shape}, expected {want}")
+            fields[name] = value
+    lengths = {name: len(fields[name]) for name in ("obs", "action", "reward")}
+    if len(set(lengths.values())) != 1:
+        raise DemoFormatError(f"{path}: fields obs, action, reward differ in length: {lengths}")
+    return Episode(
+        fields["obs"], fields["action"], fields["reward"], int(fields["track_seed"]),
+        json.loads(str(fields["driver"])), path,
+    )
+
+
+def load_directory(folder: Path) -> list[Episode]:
+    files = sorted(Path(folder).glob("episode_*.npz"))
+    if not files:
+        raise DemoFormatError(f"{folder}: no episode_*.npz files")
+    return [load_episode(f) for f in files]

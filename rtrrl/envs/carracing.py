@@ -1,0 +1,113 @@
+"""CarRacing-v3 for the paper's simulation experiment (SPEC §3.1).
+
+* `CentrelinePenalty`: r' = r − k · min_i ‖p_car − c_i‖ with c_i the track keypoints (x, y) of
+  `env.unwrapped.track`; `info` keeps the standard reward, the modified reward and the distance.
+* `SteeringShift`: adds δ_s to the steering command once N_s environment steps have passed (counted over
+  all episodes), clipped to [−1, 1].
+* `ScaleObservation`: uint8 frames → float32 in [0, 1].
+* `make_carracing`: the three, in that order, around `gymnasium.make("CarRacing-v3")`. One lap = one episode
+  (lap completion, leaving the playfield, or the 1000-step limit).
+
+Track seeds: demonstrations use `DEMO_SEEDS`, evaluation `EVAL_SEEDS`, fine-tuning `FINETUNE_SEED`; the
+three sets are disjoint.
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+
+DEMO_SEEDS = tuple(range(0, 1000))
+EVAL_SEEDS = (10_001, 10_002, 10_003)
+FINETUNE_SEED = 20_000
+ACTION_LOW = (-1.0, 0.0, 0.0)  # steer, gas, brake
+ACTION_HIGH = (1.0, 1.0, 1.0)
+
+
+def track_keypoints(env: gym.Env) -> np.ndarray:
+    """(N, 2) centreline keypoints (x, y) of the current track."""
+    return np.asarray([(x, y) for _, _, x, y in env.unwrapped.track], np.float64)
+
+
+def car_position(env: gym.Env) -> np.ndarray:
+    return np.asarray(env.unwrapped.car.hull.position, np.float64)
+
+
+def on_road(env: gym.Env) -> bool:
+    """Whether any wheel touches a road tile."""
+    return any(len(wheel.tiles) > 0 for wheel in env.unwrapped.car.wheels)
+
+
+class CentrelinePenalty(gym.Wrapper):
+    def __init__(self, env: gym.Env, k: float = 0.1):
+        super().__init__(env)
+        if k < 0:
+            raise ValueError(f"centreline penalty k must be ≥ 0, got {k}")
+        self.k = k
+        self._keypoints = None
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        self._keypoints = track_keypoints(self.env)
+        return obs, info
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        distance = float(np.min(np.linalg.norm(self._keypoints - car_position(self.env), axis=1)))
+        modified = float(reward) - self.k * distance
+        info = {**info, "reward_standard": float(reward), "reward_modified": modified, "centre_distance": distance}
+        return obs, modified, terminated, truncated, info
+
+
+class SteeringShift(gym.Wrapper):
+    """a_steer ← clip(a_steer + δ_s, −1, 1) from total step N_s on (0-based: steps N_s, N_s + 1, … are shifted)."""
+
+    def __init__(self, env: gym.Env, delta: float, after_steps: int):
+        super().__init__(env)
+        if after_steps < 0:
+            raise ValueError(f"shift_after_steps must be ≥ 0, got {after_steps}")
+        self.delta, self.after_steps, self.total_steps = float(delta), int(after_steps), 0
+
+    @property
+    def active(self) -> bool:
+        return self.total_steps >= self.after_steps
+
+    def step(self, action):
+        action = np.array(action, np.float64, copy=True)
+        shifted = self.active
+        if shifted:
+            action[0] = np.clip(action[0] + self.delta, -1.0, 1.0)
+        self.total_steps += 1
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        return obs, reward, terminated, truncated, {**info, "steering_shifted": shifted}
+
+
+class ScaleObservation(gym.ObservationWrapper):
+    def __init__(self, env: gym.Env):
+        super().__init__(env)
+        self.observation_space = gym.spaces.Box(0.0, 1.0, env.observation_space.shape, np.float32)
+
+    def observation(self, obs):
+        return np.asarray(obs, np.float32) / 255.0
+
+
+def make_carracing(
+    penalty_k: float = 0.1,
+    *,
+    shift_delta: float = 0.0,
+    shift_after_steps: int = 0,
+    scale: bool = True,
+    render_mode: str | None = None,
+    max_episode_steps: int = 1000,
+) -> gym.Env:
+    env = gym.make("CarRacing-v3", render_mode=render_mode, max_episode_steps=max_episode_steps)
+    env = CentrelinePenalty(env, penalty_k)
+    if shift_delta != 0.0:
+        env = SteeringShift(env, shift_delta, shift_after_steps)
+    return ScaleObservation(env) if scale else env
+
+
+def trajectory_point(env: gym.Env, info: dict | None = None) -> tuple[float, float, float]:
+    """(x, y, on_road) of the car, for the report's lap plots."""
+    x, y = car_position(env)
+    return float(x), float(y), float(on_road(env))

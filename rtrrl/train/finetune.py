@@ -1,0 +1,139 @@
+"""RTRRL fine-tuning of a pretrained policy, lap by lap, with a checkpoint after every lap and resume.
+
+One code path for every task: the caller passes the environment (a lap is an episode), the pretrained
+model (actor + optional frozen encoder) and the agent configuration. The run folder holds
+
+    laps.jsonl   one JSON summary per finished lap (return, standard return, TD-error/entropy statistics, …)
+    laps.npz     per-lap traces (e.g. the car's x, y, on-road flag), key "lap_NNN"
+    state.npz    the agent's flat buffers after the last finished lap, with the lap count and env step count
+    actor.eqx    the fine-tuned model, in the pretraining checkpoint format (evaluate it like any other)
+
+A run that is killed continues from the last finished lap: nothing finished is lost, the unfinished lap
+is driven again from its start.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Callable
+
+import equinox as eqx
+import gymnasium as gym
+import jax
+import jax.numpy as jnp
+import numpy as np
+from tqdm import tqdm
+
+from rtrrl.agent import Agent, AgentConfig, CompiledAgent
+from rtrrl.checkpoint import ModelSpec, save_model
+from rtrrl.flat import Buffers
+from rtrrl.train.bc import BCModel, as_input
+from rtrrl.train.online import run_online
+
+
+def _atomic_savez(path: Path, **arrays):
+    tmp = path.with_name(path.name + ".tmp.npz")
+    np.savez(tmp, **arrays)
+    tmp.replace(path)
+
+
+def find_wrapper(env: gym.Env, cls):
+    while env is not None:
+        if isinstance(env, cls):
+            return env
+        env = getattr(env, "env", None)
+    return None
+
+
+class LapCheckpoints:
+    """The run folder's files; see the module docstring."""
+
+    def __init__(self, folder: Path):
+        self.folder = Path(folder)
+        self.folder.mkdir(parents=True, exist_ok=True)
+        self.laps_file, self.state_file = self.folder / "laps.jsonl", self.folder / "state.npz"
+        self.traces_file = self.folder / "laps.npz"
+
+    def load(self) -> tuple[list[dict], dict, Buffers | None, int]:
+        """(lap summaries, lap traces, buffers, env steps) of the last finished lap; empty for a new run."""
+        if not self.state_file.exists():
+            return [], {}, None, 0
+        with np.load(self.state_file) as data:
+            laps, env_steps = int(data["laps"]), int(data["env_steps"])
+            buffers = Buffers(jnp.asarray(data["real"]), jnp.asarray(data["bits"]))
+        lines = self.laps_file.read_text().splitlines() if self.laps_file.exists() else []
+        summaries = [json.loads(line) for line in lines[:laps]]
+        traces = {}
+        if self.traces_file.exists():
+            with np.load(self.traces_file) as data:
+                traces = {k: data[k] for k in data.files if int(k.split("_")[1]) < laps}
+        if len(summaries) != laps:
+            raise RuntimeError(f"{self.laps_file}: {len(summaries)} laps logged but {self.state_file} holds {laps}")
+        return summaries, traces, buffers, env_steps
+
+    def save(self, summaries: list[dict], traces: dict, buffers: Buffers, env_steps: int):
+        real, bits = (np.asarray(b) for b in buffers)
+        if not np.all(np.isfinite(real)):
+            raise FloatingPointError(f"refusing to checkpoint a non-finite agent state to {self.state_file}")
+        self.laps_file.write_text("".join(json.dumps(s) + "\n" for s in summaries))
+        _atomic_savez(self.traces_file, **traces)
+        _atomic_savez(self.state_file, real=real, bits=bits, laps=len(summaries), env_steps=env_steps)
+
+
+def finetune(
+    env: gym.Env,
+    spec: ModelSpec,
+    model: BCModel,
+    config: AgentConfig,
+    folder: Path,
+    *,
+    laps: int,
+    seed: int = 0,
+    track_seed: int | None = None,
+    summed_info: tuple[str, ...] = (),
+    record: Callable | None = None,
+    step_counter: Callable[[gym.Env], object] | None = None,
+    progress: bool = True,
+) -> list[dict]:
+    """Fine-tune `model`'s actor for `laps` laps (resuming from `folder`); returns all lap summaries.
+
+    `step_counter(env)` returns an object with a `total_steps` attribute to restore on resume (the steering
+    shift counts steps across laps).
+    """
+    agent = Agent(spec.policy, config, spec.input_size, spec.cell, spec.hidden, tuple(sorted(spec.cell_options.items())))
+    state = agent.init(jax.random.PRNGKey(seed), actor=model.actor)
+    encoder = model.encoder
+    encode = (lambda obs: encoder(as_input(obs))) if encoder is not None else None
+    compiled: CompiledAgent = agent.compile(state, encode=encode)
+    store = LapCheckpoints(folder)
+    summaries, traces, buffers, env_steps = store.load()
+    if buffers is None:
+        buffers = compiled.pack(state)
+    counter = step_counter(env) if step_counter else None
+    if counter is not None:
+        counter.total_steps = env_steps
+    total_steps = [env_steps]
+    bar = tqdm(total=laps, initial=len(summaries), desc=f"fine-tune {spec.cell}", unit="lap", disable=not progress)
+
+    def on_lap(index, summary, trace, buffers_now):
+        lap = len(summaries)
+        total_steps[0] += summary["steps"]
+        summaries.append({"lap": lap, **summary})
+        if trace:
+            traces[f"lap_{lap:03d}"] = np.asarray(trace, np.float32)
+        store.save(summaries, traces, buffers_now, total_steps[0])
+        bar.update(1)
+        bar.set_postfix(lap=lap, ret=f"{summary['return']:.1f}")
+
+    remaining = laps - len(summaries)
+    if remaining > 0:
+        buffers, _ = run_online(
+            env, compiled, buffers, episodes=remaining, seed=seed, reset_seed=track_seed,
+            summed_info=summed_info, record=record, on_episode=on_lap,
+        )
+    bar.close()
+    final = compiled.unpack(buffers)
+    tuned = eqx.tree_at(lambda m: m.actor, model, final.actor)
+    save_model(store.folder / "actor.eqx", spec, tuned, {"stage": "finetune", "laps": len(summaries), "seed": seed})
+    return summaries

@@ -1,0 +1,150 @@
+"""CarRacing wrappers on the real environment, demo files, checkpoints, and the pipeline end to end."""
+
+import json
+import sys
+from pathlib import Path
+
+import gymnasium as gym
+import jax
+import numpy as np
+import pytest
+
+from rtrrl.agent import AgentConfig
+from rtrrl.checkpoint import CheckpointError, load_model, save_model
+from rtrrl.data.carracing_demos import DemoFormatError, load_episode
+from rtrrl.envs.carracing import CentrelinePenalty, SteeringShift, make_carracing, trajectory_point
+from rtrrl.optim import Schedule
+from rtrrl.train.finetune import finetune
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
+import demos as demos_cmd  # noqa: E402
+import evaluate as evaluate_cmd  # noqa: E402
+import finetune as finetune_cmd  # noqa: E402
+import pretrain as pretrain_cmd  # noqa: E402
+
+
+class ActionLog(gym.Wrapper):
+    """Records the actions that reach the wrapped environment."""
+
+    def __init__(self, env):
+        super().__init__(env)
+        self.actions = []
+
+    def step(self, action):
+        self.actions.append(np.array(action, np.float64))
+        return self.env.step(action)
+
+
+def test_centreline_penalty_is_k_times_the_distance_to_the_nearest_keypoint():
+    env = CentrelinePenalty(gym.make("CarRacing-v3"), k=0.3)
+    env.reset(seed=3)
+    rng = np.random.default_rng(0)
+    for _ in range(40):
+        obs, reward, terminated, truncated, info = env.step(np.array([rng.uniform(-1, 1), 0.6, 0.0]))
+        x, y = env.unwrapped.car.hull.position
+        nearest = min(((x - tx) ** 2 + (y - ty) ** 2) ** 0.5 for _, _, tx, ty in env.unwrapped.track)
+        assert info["centre_distance"] == pytest.approx(nearest, rel=1e-9)
+        assert reward == pytest.approx(info["reward_standard"] - 0.3 * nearest, rel=1e-9, abs=1e-12)
+        assert info["reward_modified"] == reward
+
+
+def test_steering_shift_applies_exactly_after_n_steps_across_episodes():
+    inner = ActionLog(gym.make("CarRacing-v3", max_episode_steps=4))
+    env = SteeringShift(inner, delta=0.2, after_steps=6)
+    env.reset(seed=0)
+    steer = [0.0, 0.5, 0.9, -0.3, 0.1, 0.95, 0.0, 0.9, -1.0]
+    for t, s in enumerate(steer):
+        _, _, terminated, truncated, info = env.step(np.array([s, 0.1, 0.0]))
+        assert info["steering_shifted"] == (t >= 6)
+        if terminated or truncated:
+            env.reset(seed=0)
+    got = [a[0] for a in inner.actions]
+    expected = steer[:6] + [np.clip(s + 0.2, -1, 1) for s in steer[6:]]
+    np.testing.assert_allclose(got, expected)
+
+
+def test_observations_are_scaled_to_the_unit_interval():
+    env = make_carracing()
+    obs, _ = env.reset(seed=1)
+    obs, *_ = env.step(np.zeros(3))
+    assert obs.dtype == np.float32 and obs.shape == (96, 96, 3) and 0.0 <= obs.min() and obs.max() <= 1.0
+
+
+def test_demo_files_with_the_wrong_shape_or_dtype_are_rejected(tmp_path):
+    good = dict(obs=np.zeros((5, 96, 96, 3), np.uint8), action=np.zeros((5, 3), np.float32),
+                reward=np.zeros(5, np.float32), track_seed=np.int64(0), driver=np.str_("{}"))
+    np.savez(tmp_path / "ok.npz", **good)
+    assert len(load_episode(tmp_path / "ok.npz")) == 5
+    for field, bad, message in [
+        ("obs", np.zeros((5, 64, 64, 3), np.uint8), "field 'obs' has shape"),
+        ("action", np.zeros((5, 3), np.float64), "field 'action' has dtype float64"),
+        ("reward", np.zeros(4, np.float32), "differ in length"),
+    ]:
+        path = tmp_path / f"bad_{field}.npz"
+        np.savez(path, **{**good, field: bad})
+        with pytest.raises(DemoFormatError, match=message) as err:
+            load_episode(path)
+        assert str(path) in str(err.value)
+
+
+@pytest.mark.slow
+def test_pipeline_demos_pretrain_evaluate_finetune_resume(tmp_path):
+    demos = tmp_path / "demos"
+    demos_cmd.main(["--out", str(demos), "--episodes", "2", "--frames", "80"])
+    ckpt = tmp_path / "lru_0.eqx"
+    pretrain_cmd.main(["--demos", str(demos), "--cell", "lru", "--hidden", "8", "--out", str(ckpt), "--epochs", "2",
+                       "--seq-len", "16", "--history", str(tmp_path / "history.json")])
+    history = json.loads((tmp_path / "history.json").read_text())
+    assert len(history) == 2 and all(np.isfinite(row["val_loss"]) for row in history)
+    spec, model, meta = load_model(ckpt, expect={"cell": "lru", "hidden": 8})
+    assert meta["stage"] == "pretrain"
+    with pytest.raises(CheckpointError, match="written for cell='lru', but cell='lrcssm'"):
+        load_model(ckpt, expect={"cell": "lrcssm"})
+
+    evaluate_cmd.main(["--checkpoint", str(ckpt), "--out", str(tmp_path / "eval.json"), "--tracks", "10001",
+                       "--lap-steps", "30", "--trajectories", str(tmp_path / "traj.npz")])
+    ev = json.loads((tmp_path / "eval.json").read_text())
+    assert ev["tracks"][0]["steps"] == 30 and np.isfinite(ev["median_return"])
+    assert np.load(tmp_path / "traj.npz")["track_10001"].shape == (30, 3)
+
+    # fine-tuning killed in the middle of lap 2, then resumed by rerunning the command
+    run = tmp_path / "ft"
+    config = AgentConfig(actor_lr=Schedule(1e-4), critic_lr=Schedule(1e-3))
+    env = make_carracing(max_episode_steps=25)
+    steps = [0]
+
+    def dies_in_lap_two(env, info):
+        steps[0] += 1
+        if steps[0] == 60:
+            raise KeyboardInterrupt
+        return trajectory_point(env)
+
+    with pytest.raises(KeyboardInterrupt):
+        finetune(env, spec, model, config, run, laps=3, record=dies_in_lap_two, progress=False)
+    finished = [json.loads(line) for line in (run / "laps.jsonl").read_text().splitlines()]
+    assert [lap["lap"] for lap in finished] == [0, 1]
+    finetune_cmd.main(["--checkpoint", str(ckpt), "--out", str(run), "--laps", "3", "--lap-steps", "25",
+                       "--actor-lr", "1e-4", "--critic-lr", "1e-3", "--summary", str(tmp_path / "ft.json"),
+                       "--all-cores"])
+    laps = [json.loads(line) for line in (run / "laps.jsonl").read_text().splitlines()]
+    assert [lap["lap"] for lap in laps] == [0, 1, 2]
+    assert laps[:2] == finished, "finished laps must survive the crash unchanged"
+    assert all(lap["steps"] == 25 and np.isfinite(lap["return"]) and np.isfinite(lap["mean_td_error"]) for lap in laps)
+    assert sorted(np.load(run / "laps.npz").files) == ["lap_000", "lap_001", "lap_002"]
+    tuned_spec, tuned, tuned_meta = load_model(run / "actor.eqx", expect={"cell": "lru"})
+    assert tuned_meta["laps"] == 3
+
+
+def test_checkpoints_refuse_non_finite_weights(tmp_path):
+    from rtrrl.checkpoint import ModelSpec
+
+    spec = ModelSpec("lru", 4, (-1.0,), (1.0,), (3,))
+    model = spec.build(jax.random.PRNGKey(0))
+    save_model(tmp_path / "m.eqx", spec, model)
+    bad = jax.tree.map(lambda a: a * np.nan, model)
+    with pytest.raises(FloatingPointError, match="non-finite"):
+        save_model(tmp_path / "bad.eqx", spec, bad)
+    assert not (tmp_path / "bad.eqx").exists()
+    (tmp_path / "corrupt.eqx").write_bytes(b"garbage")
+    with pytest.raises(CheckpointError, match="corrupt.eqx"):
+        load_model(tmp_path / "corrupt.eqx")

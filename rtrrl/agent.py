@@ -284,8 +284,8 @@ class Agent:
         ).astype(td.dtype)
         return s, self._action(u), metrics
 
-    def compile(self, example: AgentState, encode=None) -> "CompiledAgent":
-        return CompiledAgent.build(self, example, encode)
+    def compile(self, example: AgentState, encode=None, vmapped: bool = False) -> "CompiledAgent":
+        return CompiledAgent.build(self, example, encode, vmapped)
 
 
 @dataclass(frozen=True, eq=False)
@@ -298,8 +298,12 @@ class CompiledAgent:
     step: Any  # (Buffers, obs_next, r, term, trunc, obs_start) -> (Buffers, action, metrics)
 
     @classmethod
-    def build(cls, agent: Agent, example: AgentState, encode=None) -> "CompiledAgent":
-        """`encode` (obs → x, e.g. a frozen CNN encoder) runs inside the jitted functions."""
+    def build(cls, agent: Agent, example: AgentState, encode=None, vmapped: bool = False) -> "CompiledAgent":
+        """`encode` (obs → x, e.g. a frozen CNN encoder) runs inside the jitted functions.
+
+        With `vmapped`, both functions take a leading batch axis on every argument: several agents (e.g.
+        seeds) advance in one call; `example` is then one agent's state.
+        """
         flat = Flattener.of(example)
         encode = encode or (lambda obs: obs)
 
@@ -315,6 +319,8 @@ class CompiledAgent:
             s, a, m = agent.step(flat.unpack(buffers), x_next, reward, terminated, truncated, x_start)
             return flat.pack(s), a, m
 
+        if vmapped:
+            begin, step = jax.vmap(begin), jax.vmap(step)
         return cls(agent, flat, jax.jit(begin, donate_argnums=0), jax.jit(step, donate_argnums=0))
 
     def pack(self, s: AgentState) -> Buffers:

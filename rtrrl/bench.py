@@ -19,6 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from rtrrl.agent import Agent, AgentConfig
 from rtrrl.cells import make_cell
 from rtrrl.flat import Buffers, Flattener
 from rtrrl.runtime import pin_to_one_core
@@ -100,6 +101,44 @@ def bench_cells(hidden_sizes, input_size: int, calls: int) -> list[dict]:
     return rows
 
 
+def bench_agent(hidden_sizes, input_size: int, calls: int, n_vmapped: int = 5) -> list[dict]:
+    """The full RTRRL step (actor + critic + traces + TD(λ) + update), flat buffers, no encoder."""
+    rows = []
+    x = jax.random.normal(jax.random.PRNGKey(1), (input_size,))
+    args = (x, jnp.float32(0.1), jnp.bool_(False), jnp.bool_(False), x)
+    for name, (kind, options) in CELL_VARIANTS.items():
+        for H in hidden_sizes:
+            if kind == "ctrnn" and options.get("rule") == "rtrl" and H > 64:
+                continue  # O(H³) per step: for small H and as an oracle only
+            agent = Agent.create(input_size, [-1.0, 0.0, 0.0], [1.0, 1.0, 1.0], cell=kind, hidden_size=H,
+                                 config=AgentConfig(), **options)
+            states = [agent.init(jax.random.PRNGKey(i)) for i in range(n_vmapped)]
+            single = agent.compile(states[0])
+            step_single = lambda b, *a: single.step(b, *a)[0]
+            row = {"cell": name, "hidden": H, "input": input_size}
+            row["agent_step"] = latency(step_single, single.pack(states[0]), *args, calls=calls)
+
+            def separate(buffers, *a):
+                return [single.step(b, *a)[0] for b in buffers]
+
+            row[f"{n_vmapped}_separate"] = latency(separate, [single.pack(s) for s in states], *args, calls=calls // 5)
+            batched = agent.compile(states[0], vmapped=True)
+            stacked = jax.tree.map(lambda *b: jnp.stack(b), *[single.pack(s) for s in states])
+            batch_args = tuple(jnp.stack([a] * n_vmapped) for a in args)
+            row[f"{n_vmapped}_vmapped"] = latency(lambda b, *a: batched.step(b, *a)[0], stacked, *batch_args,
+                                                  calls=calls // 5)
+            row["vmapped_over_single"] = row[f"{n_vmapped}_vmapped"]["median_ms"] / row["agent_step"]["median_ms"]
+            rows.append(row)
+            print(
+                f"{name:11s} H={H:4d}  agent step {row['agent_step']['median_ms']:.3f} ms "
+                f"(p99 {row['agent_step']['p99_ms']:.3f})   {n_vmapped} separate "
+                f"{row[f'{n_vmapped}_separate']['median_ms']:.3f} ms   {n_vmapped} vmapped "
+                f"{row[f'{n_vmapped}_vmapped']['median_ms']:.3f} ms ({row['vmapped_over_single']:.2f}× one)",
+                flush=True,
+            )
+    return rows
+
+
 def machine() -> dict:
     return {
         "jax": jax.__version__,
@@ -126,14 +165,22 @@ def main(argv=None):
     cells.add_argument("--hidden", type=int, nargs="+", default=[32, 64, 128])
     cells.add_argument("--input", type=int, default=32)
     cells.add_argument("--calls", type=int, default=2000, help="timed calls per measurement")
-    for p in (cells,):
+    agent = sub.add_parser("agent", help="the full RTRRL agent step; vmapped agents vs separate calls")
+    agent.add_argument("--hidden", type=int, nargs="+", default=[32, 64, 128])
+    agent.add_argument("--input", type=int, default=32)
+    agent.add_argument("--calls", type=int, default=2000)
+    agent.add_argument("--vmapped", type=int, default=5, help="agents side by side")
+    for p in (cells, agent):
         p.add_argument("--out", type=Path, default=DEFAULT_OUT, help="folder for the JSON file")
         p.add_argument("--all-cores", action="store_true", help="do not pin the process to one core")
     args = parser.parse_args(argv)
     core = None if args.all_cores else pin_to_one_core()
+    config = {"hidden": args.hidden, "input": args.input, "calls": args.calls, "dtype": "float32", "core": core}
     if args.which == "cells":
-        config = {"hidden": args.hidden, "input": args.input, "calls": args.calls, "dtype": "float32", "core": core}
         write(args.out, "cells", bench_cells(args.hidden, args.input, args.calls), config)
+    elif args.which == "agent":
+        config["vmapped"] = args.vmapped
+        write(args.out, "agent", bench_agent(args.hidden, args.input, args.calls, args.vmapped), config)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,41 @@
+"""Select a profile: write params.yaml = experiments/profiles/paper.yaml + the profile's overrides.
+
+    python experiments/profile.py smoke     # the whole pipeline on 2 CPU cores in minutes
+    python experiments/profile.py paper     # the paper's protocol (what params.yaml holds in git)
+
+The result is validated before it is written; DVC then reruns the stages whose parameters changed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import yaml
+
+from rtrrl.config import ConfigError, merge, parse_params, read_yaml
+
+PROFILES = Path(__file__).resolve().parent / "profiles"
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("profile", help=f"one of: {', '.join(sorted(p.stem for p in PROFILES.glob('*.yaml')))}")
+    parser.add_argument("--out", type=Path, default=Path("params.yaml"))
+    args = parser.parse_args(argv)
+    source = PROFILES / f"{args.profile}.yaml"
+    try:
+        data = read_yaml(PROFILES / "paper.yaml")
+        if args.profile != "paper":
+            data = merge(data, read_yaml(source))
+        parse_params(data, str(source))
+    except ConfigError as err:
+        sys.exit(f"error: {err}")
+    header = f"# Profile '{args.profile}', written by experiments/profile.py from experiments/profiles/.\n"
+    args.out.write_text(header + yaml.safe_dump(data, sort_keys=False))
+    print(f"wrote {args.out} (profile {args.profile})")
+
+
+if __name__ == "__main__":
+    main()

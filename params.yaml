@@ -1,0 +1,41 @@
+# The paper profile: the protocol of "Adaptive Control in Autonomous Driving via Real-Time Recurrent RL".
+# Override parts of it with a profile (experiments/profiles/*.yaml): python experiments/profile.py smoke
+cells: [ctrnn, lru, lrcssm]
+seeds: [0, 1, 2, 3, 4]
+demos:            # 3 laps x 1000 frames of the scripted average-human driver
+  episodes: 3
+  frames: 1000
+  driver_seed: 0
+model:
+  hidden: 64
+  latent: 32
+  ctrnn_rule: rflo
+pretrain:
+  epochs: 20
+  lr: 0.001
+  seq_len: 32
+  batch_size: 8
+  rec_weight: 1.0
+  val_fraction: 0.1
+env:
+  penalty_k: 0.1
+  lap_steps: 1000
+  eval_tracks: [10001, 10002, 10003]
+  finetune_track: 20000
+finetune:         # the paper's RTRRL table
+  laps: 10
+  gamma: 0.99
+  lam: 0.95
+  actor_lr: 1.0e-6
+  critic_lr: 1.0e-5
+  warmup_steps: 0
+  decay: constant
+  decay_steps: 10000
+  entropy: 0.0
+  penalty: 1.0e-5
+  adam: false
+  clip_norm: null
+shift:            # steering offset delta_s after N_s total steps
+  delta: 0.2
+  after_steps: 10000
+  laps: 20

@@ -1,0 +1,222 @@
+"""Typed experiment configuration: params.yaml (the paper profile) + an optional override profile.
+
+`load_params(path, profile=None)` parses YAML into frozen dataclasses and stops at the first problem with
+one message naming the key and the file: an unknown key, a wrong type, or a value out of range.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import yaml
+
+from rtrrl.agent import AgentConfig
+from rtrrl.cells import CELLS
+from rtrrl.optim import Schedule
+
+
+class ConfigError(ValueError):
+    """A configuration value that is unknown, mistyped or out of range (the message names key and file)."""
+
+
+def _range(ge=None, gt=None, le=None):
+    return {"ge": ge, "gt": gt, "le": le}
+
+
+def num(default, **bounds):
+    return field(default=default, metadata=_range(**bounds))
+
+
+@dataclass(frozen=True)
+class DemosConfig:
+    episodes: int = num(3, ge=1)
+    frames: int = num(1000, ge=16)
+    driver_seed: int = 0
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    hidden: int = num(64, ge=1)
+    latent: int = num(32, ge=1)
+    ctrnn_rule: Literal["rflo", "rtrl"] = "rflo"
+
+
+@dataclass(frozen=True)
+class PretrainConfig:
+    epochs: int = num(20, ge=1)
+    lr: float = num(1e-3, gt=0)
+    seq_len: int = num(32, ge=1)
+    batch_size: int = num(8, ge=1)
+    rec_weight: float = num(1.0, ge=0)
+    val_fraction: float = num(0.1, ge=0, le=0.9)
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    penalty_k: float = num(0.1, ge=0)
+    lap_steps: int = num(1000, ge=1)
+    eval_tracks: list[int] = field(default_factory=lambda: [10001, 10002, 10003])
+    finetune_track: int = 20000
+
+
+@dataclass(frozen=True)
+class FinetuneConfig:
+    laps: int = num(10, ge=1)
+    gamma: float = num(0.99, ge=0, le=1)
+    lam: float = num(0.95, ge=0, le=1)
+    actor_lr: float = num(1e-6, ge=0)
+    critic_lr: float = num(1e-5, ge=0)
+    warmup_steps: int = num(0, ge=0)
+    decay: Literal["constant", "linear", "cosine", "exponential"] = "constant"
+    decay_steps: int = num(10_000, ge=1)
+    entropy: float = num(0.0, ge=0)
+    penalty: float = num(1e-5, ge=0)
+    adam: bool = False
+    clip_norm: float | None = None
+
+    def agent_config(self) -> AgentConfig:
+        return AgentConfig(
+            gamma=self.gamma, lambda_actor=self.lam, lambda_critic=self.lam,
+            actor_lr=Schedule(self.actor_lr, self.warmup_steps, self.decay, self.decay_steps),
+            critic_lr=Schedule(self.critic_lr), entropy=self.entropy, penalty=self.penalty, adam=self.adam,
+            clip_norm=self.clip_norm,
+        )
+
+
+@dataclass(frozen=True)
+class ShiftConfig:
+    delta: float = num(0.2, ge=-2, le=2)
+    after_steps: int = num(10_000, ge=0)
+    laps: int = num(20, ge=1)
+
+
+@dataclass(frozen=True)
+class Params:
+    cells: list[str] = field(default_factory=lambda: ["ctrnn", "lru", "lrcssm"])
+    seeds: list[int] = field(default_factory=lambda: [0, 1, 2, 3, 4])
+    demos: DemosConfig = field(default_factory=DemosConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    pretrain: PretrainConfig = field(default_factory=PretrainConfig)
+    env: EnvConfig = field(default_factory=EnvConfig)
+    finetune: FinetuneConfig = field(default_factory=FinetuneConfig)
+    shift: ShiftConfig = field(default_factory=ShiftConfig)
+
+    def __post_init__(self):
+        unknown = [c for c in self.cells if c not in CELLS]
+        if unknown:
+            raise ConfigError(f"cells: unknown cell type(s) {unknown}; choose from {sorted(CELLS)}")
+
+
+def _type_name(tp) -> str:
+    return getattr(tp, "__name__", str(tp))
+
+
+def _convert(value, tp, where: str):
+    origin, args = typing.get_origin(tp), typing.get_args(tp)
+    if origin in (typing.Union, types.UnionType):
+        if value is None and type(None) in args:
+            return None
+        (inner,) = [a for a in args if a is not type(None)]
+        return _convert(value, inner, where)
+    if origin is Literal:
+        if value not in args:
+            raise ConfigError(f"{where}: {value!r} is not one of {list(args)}")
+        return value
+    if origin is list:
+        if not isinstance(value, list):
+            raise ConfigError(f"{where}: expected a list, got {type(value).__name__} {value!r}")
+        return [_convert(v, args[0], f"{where}[{i}]") for i, v in enumerate(value)]
+    if dataclasses.is_dataclass(tp):
+        return _build(tp, value, where)
+    if tp is float and isinstance(value, (int, float)) and not isinstance(value, bool):
+        return float(value)
+    if tp is float and isinstance(value, str):  # YAML 1.1 reads 1e-6 (no dot) as a string
+        try:
+            return float(value)
+        except ValueError:
+            pass
+    if tp is int and isinstance(value, int) and not isinstance(value, bool):
+        return value
+    if tp in (bool, str) and isinstance(value, tp):
+        return value
+    raise ConfigError(f"{where}: expected {_type_name(tp)}, got {type(value).__name__} {value!r}")
+
+
+def _build(cls, data, where: str):
+    if not isinstance(data, dict):
+        raise ConfigError(f"{where}: expected a mapping, got {type(data).__name__}")
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    for key in data:
+        if key not in fields:
+            raise ConfigError(f"{where}.{key}: unknown key (known: {', '.join(fields)})")
+    values = {}
+    for name, value in data.items():
+        key = f"{where}.{name}"
+        v = _convert(value, hints[name], key)
+        bounds = fields[name].metadata
+        if v is not None and bounds:
+            if bounds.get("ge") is not None and not v >= bounds["ge"]:
+                raise ConfigError(f"{key}: {v} is below the minimum {bounds['ge']}")
+            if bounds.get("gt") is not None and not v > bounds["gt"]:
+                raise ConfigError(f"{key}: {v} must be greater than {bounds['gt']}")
+            if bounds.get("le") is not None and not v <= bounds["le"]:
+                raise ConfigError(f"{key}: {v} is above the maximum {bounds['le']}")
+        values[name] = v
+    return cls(**values)
+
+
+def merge(base: dict, override: dict) -> dict:
+    """Recursive dict merge: override's leaves replace base's."""
+    out = dict(base)
+    for k, v in override.items():
+        out[k] = merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def read_yaml(path: Path) -> dict:
+    path = Path(path)
+    if not path.exists():
+        raise ConfigError(f"{path}: file not found")
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as err:
+        raise ConfigError(f"{path}: not valid YAML ({err})") from err
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: expected a mapping at the top level")
+    return data
+
+
+def parse_params(data: dict, source: str) -> Params:
+    try:
+        return _build(Params, data, "")
+    except ConfigError as err:
+        message = str(err).lstrip(".")
+        raise ConfigError(f"{source}: {message}") from None
+
+
+def load_params(path: Path, profile: Path | None = None) -> Params:
+    """Parse `path`, with `profile`'s overrides merged on top; errors name the key and the file."""
+    data = read_yaml(path)
+    params = parse_params(data, str(path))
+    if profile is None:
+        return params
+    return parse_params(merge(data, read_yaml(profile)), str(profile))
+
+
+def params_to_dict(params: Params) -> dict:
+    return dataclasses.asdict(params)
+
+
+def flatten(data: dict, prefix: str = "") -> dict:
+    """{"a": {"b": 1}} → {"a.b": 1} (for MLflow params)."""
+    out = {}
+    for k, v in data.items():
+        key = f"{prefix}{k}"
+        out |= flatten(v, key + ".") if isinstance(v, dict) else {key: v}
+    return out

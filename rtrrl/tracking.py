@@ -1,0 +1,127 @@
+"""MLflow tracking: one parent run per stage (or sweep), one child run per seed.
+
+The tracking URI is `MLFLOW_TRACKING_URI` if set, else SQLite at the repository root (`mlflow.db`), with
+artifacts under `mlartifacts/` there (absolute paths, fixed when the experiment is created). The database
+and the experiment are created once, before any parallel writer (`ensure_experiment`). Metrics are
+buffered and written with `log_batch` (a `log_metric` per value costs ~5 ms on SQLite).
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import time
+from contextlib import contextmanager
+from pathlib import Path
+
+EXPERIMENT = "rtrrl"
+
+
+def repo_root() -> Path:
+    if "DVC_ROOT" in os.environ:
+        return Path(os.environ["DVC_ROOT"])
+    try:
+        out = subprocess.run(["git", "rev-parse", "--show-toplevel"], capture_output=True, text=True, check=True)
+        return Path(out.stdout.strip())
+    except (subprocess.CalledProcessError, FileNotFoundError):
+        return Path.cwd()
+
+
+def tracking_uri() -> str:
+    return os.environ.get("MLFLOW_TRACKING_URI") or f"sqlite:///{(repo_root() / 'mlflow.db').resolve()}"
+
+
+def _client():
+    import mlflow
+
+    mlflow.set_tracking_uri(tracking_uri())
+    return mlflow.MlflowClient(tracking_uri())
+
+
+def ensure_experiment(name: str = EXPERIMENT) -> str:
+    """Create the database and the experiment if needed; returns the experiment id."""
+    client = _client()
+    found = client.get_experiment_by_name(name)
+    if found is not None:
+        return found.experiment_id
+    artifacts = (repo_root() / "mlartifacts").resolve()
+    artifacts.mkdir(parents=True, exist_ok=True)
+    try:
+        return client.create_experiment(name, artifact_location=artifacts.as_uri())
+    except Exception:  # another process created it first
+        return client.get_experiment_by_name(name).experiment_id
+
+
+def _stringify(value):
+    return ",".join(map(str, value)) if isinstance(value, (list, tuple)) else str(value)
+
+
+class Run:
+    """One MLflow run with buffered metrics."""
+
+    def __init__(self, client, run_id: str):
+        self.client, self.run_id, self._metrics = client, run_id, []
+
+    def log_params(self, params: dict):
+        from mlflow.entities import Param
+
+        items = [Param(k, _stringify(v)[:6000]) for k, v in params.items()]
+        for i in range(0, len(items), 100):
+            self.client.log_batch(self.run_id, params=items[i : i + 100])
+
+    def log_metrics(self, metrics: dict, step: int = 0):
+        from mlflow.entities import Metric
+
+        now = int(time.time() * 1000)
+        for k, v in metrics.items():
+            if isinstance(v, (int, float)) and not isinstance(v, bool):
+                self._metrics.append(Metric(k, float(v), now, int(step)))
+        if len(self._metrics) >= 900:
+            self.flush()
+
+    def set_tags(self, tags: dict):
+        for k, v in tags.items():
+            self.client.set_tag(self.run_id, k, _stringify(v))
+
+    def log_artifact(self, path: Path, folder: str | None = None):
+        if Path(path).exists():
+            self.client.log_artifact(self.run_id, str(path), folder)
+
+    def flush(self):
+        for i in range(0, len(self._metrics), 1000):
+            self.client.log_batch(self.run_id, metrics=self._metrics[i : i + 1000])
+        self._metrics = []
+
+
+def parent_run(stage: str, group: str) -> str:
+    """The id of the parent run for `stage` in `group` (e.g. a pipeline's params hash), created once."""
+    client = _client()
+    experiment = ensure_experiment()
+    query = f"tags.`rtrrl.stage` = '{stage}' and tags.`rtrrl.group` = '{group}' and tags.`rtrrl.parent` = 'true'"
+    found = client.search_runs([experiment], filter_string=query, max_results=1)
+    if found:
+        return found[0].info.run_id
+    run = client.create_run(experiment, run_name=stage, tags={"rtrrl.stage": stage, "rtrrl.group": group,
+                                                              "rtrrl.parent": "true"})
+    client.set_terminated(run.info.run_id)
+    return run.info.run_id
+
+
+@contextmanager
+def child_run(stage: str, group: str, name: str, params: dict | None = None, tags: dict | None = None):
+    """A child run under the stage's parent; FAILED if the body raises, FINISHED otherwise."""
+    client = _client()
+    parent = parent_run(stage, group)
+    experiment = ensure_experiment()
+    all_tags = {"mlflow.parentRunId": parent, "rtrrl.stage": stage, "rtrrl.group": group, **(tags or {})}
+    created = client.create_run(experiment, run_name=name, tags={k: _stringify(v) for k, v in all_tags.items()})
+    run = Run(client, created.info.run_id)
+    if params:
+        run.log_params(params)
+    status = "FAILED"
+    try:
+        yield run
+        status = "FINISHED"
+    finally:
+        run.flush()
+        client.set_terminated(run.run_id, status)

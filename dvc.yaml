@@ -14,7 +14,8 @@ stages:
     cmd: python experiments/stage.py pretrain --cell ${item.cell} --seed ${item.seed}
     deps: [data/carracing/demos, experiments/pretrain.py, rtrrl]
     params: [model, pretrain]
-    outs: [checkpoints/pretrain/${item.cell}_${item.seed}.eqx]
+    outs:
+      - checkpoints/pretrain/${item.cell}_${item.seed}.eqx
     plots:
       - metrics/pretrain/${item.cell}_${item.seed}.json:
           cache: false
@@ -26,9 +27,12 @@ stages:
       cell: ${cells}
       seed: ${seeds}
     cmd: python experiments/stage.py evaluate --model pretrained --cell ${item.cell} --seed ${item.seed}
-    deps: [checkpoints/pretrain/${item.cell}_${item.seed}.eqx, experiments/evaluate.py]
+    deps:
+      - checkpoints/pretrain/${item.cell}_${item.seed}.eqx
+      - experiments/evaluate.py
     params: [env]
-    outs: [runs/eval_pretrained/${item.cell}_${item.seed}.npz]
+    outs:
+      - runs/eval_pretrained/${item.cell}_${item.seed}.npz
     metrics:
       - metrics/eval_pretrained/${item.cell}_${item.seed}.json:
           cache: false
@@ -38,9 +42,12 @@ stages:
       cell: ${cells}
       seed: ${seeds}
     cmd: python experiments/stage.py finetune --cell ${item.cell} --seed ${item.seed}
-    deps: [checkpoints/pretrain/${item.cell}_${item.seed}.eqx, experiments/finetune.py]
+    deps:
+      - checkpoints/pretrain/${item.cell}_${item.seed}.eqx
+      - experiments/finetune.py
     params: [env, finetune]
-    outs: [runs/finetune/${item.cell}_${item.seed}]
+    outs:
+      - runs/finetune/${item.cell}_${item.seed}
     metrics:
       - metrics/finetune/${item.cell}_${item.seed}.json:
           cache: false
@@ -50,9 +57,12 @@ stages:
       cell: ${cells}
       seed: ${seeds}
     cmd: python experiments/stage.py evaluate --model finetuned --cell ${item.cell} --seed ${item.seed}
-    deps: [runs/finetune/${item.cell}_${item.seed}, experiments/evaluate.py]
+    deps:
+      - runs/finetune/${item.cell}_${item.seed}
+      - experiments/evaluate.py
     params: [env]
-    outs: [runs/eval_finetuned/${item.cell}_${item.seed}.npz]
+    outs:
+      - runs/eval_finetuned/${item.cell}_${item.seed}.npz
     metrics:
       - metrics/eval_finetuned/${item.cell}_${item.seed}.json:
           cache: false
@@ -62,9 +72,12 @@ stages:
       cell: ${cells}
       seed: ${seeds}
     cmd: python experiments/stage.py shift --cell ${item.cell} --seed ${item.seed}
-    deps: [checkpoints/pretrain/${item.cell}_${item.seed}.eqx, experiments/finetune.py]
+    deps:
+      - checkpoints/pretrain/${item.cell}_${item.seed}.eqx
+      - experiments/finetune.py
     params: [env, finetune, shift]
-    outs: [runs/shift/${item.cell}_${item.seed}]
+    outs:
+      - runs/shift/${item.cell}_${item.seed}
     metrics:
       - metrics/shift/${item.cell}_${item.seed}.json:
           cache: false

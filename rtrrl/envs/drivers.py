@@ -2,7 +2,7 @@
 
 The scripted driver reads the car's true pose (not the pixels): pure pursuit on the centreline keypoints
 with a look-ahead, steering through a reaction delay with Ornstein–Uhlenbeck steering noise, and a
-speed controller that holds a noisy, drifting target speed with coarse gas and brake. It finishes laps
+speed controller that holds a noisy, drifting target speed with proportional gas and brake pedals. It finishes laps
 but wobbles, cuts corners and drives slowly — clearly below an expert. Measured on tracks 0–3:
 standard returns 688–889 (mean ≈ 790) over 1000-frame episodes, where an expert scores ≈ 900+.
 """
@@ -27,6 +27,7 @@ class AverageHumanDriver:
     noise_tau: float = 15.0  # OU correlation time in steps
     speed: float = 45.0  # mean target speed
     speed_drift: float = 6.0  # std of the slowly drifting target speed
+    pedal_gain: float = 0.05  # gas/brake per unit of speed error
     seed: int = 0
     name: str = "average-human"
 
@@ -58,9 +59,9 @@ class AverageHumanDriver:
         self.speed_offset = decay * self.speed_offset + kick * self.speed_drift * self.rng.normal()
         steer = np.clip(-self.steer_gain * self._heading_error(env) + self.noise, -1.0, 1.0)
         velocity = np.linalg.norm(np.asarray(env.unwrapped.car.hull.linearVelocity))
-        target = self.speed + self.speed_offset
-        gas = 0.4 if velocity < target else 0.0
-        brake = 0.3 if velocity > target + 10.0 else 0.0
+        error = self.speed + self.speed_offset - velocity  # proportional pedals, like a foot
+        gas = float(np.clip(self.pedal_gain * error, 0.0, 0.5))
+        brake = float(np.clip(-self.pedal_gain * (error + 10.0), 0.0, 0.5))
         self.queue.append(np.array([steer, gas, brake]))
         return np.asarray(self.queue[0], np.float32)  # what the driver decided `delay` steps ago
 

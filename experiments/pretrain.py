@@ -43,7 +43,7 @@ def main(argv=None):
     parser.add_argument("--epochs", type=int, default=20)
     parser.add_argument("--lr", type=float, default=1e-3)
     parser.add_argument("--seq-len", type=int, default=32)
-    parser.add_argument("--batch-size", type=int, default=8)
+    parser.add_argument("--batch-size", type=int, default=2)
     parser.add_argument("--rec-weight", type=float, default=1.0, help="η_rec, weight of the reconstruction loss")
     parser.add_argument("--val-fraction", type=float, default=0.1)
     args = parser.parse_args(argv)

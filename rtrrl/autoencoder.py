@@ -1,7 +1,9 @@
 """CNN autoencoder for image observations (SPEC §2.2).
 
-Encoder: frame (H, W, C) in [0, 1] → three stride-2 4×4 convolutions (ReLU) → flatten → Linear → tanh
-→ latent x ∈ (−1, 1)^D. Decoder: x → MLP → the frame average-pooled by `pool` (sigmoid output).
+Encoder: frame (H, W, C) in [0, 1], standardised per frame → three stride-2 4×4 convolutions (ReLU, He
+scaling) → flatten → Linear → normalised across the latent → tanh → x ∈ (−1, 1)^D. Without the
+standardisation and normalisation the latent of CarRacing frames varied by < 1 % between frames at
+initialisation and behaviour cloning learned a constant action. Decoder: x → MLP → the frame average-pooled by `pool` (sigmoid output).
 
 The decoder reconstructs a `pool`×-downsampled frame (24×24 for 96×96 with pool 4) with a small MLP
 instead of transposed convolutions at full resolution: the reconstruction term only has to shape the
@@ -29,16 +31,20 @@ class ConvEncoder(eqx.Module):
         keys = jax.random.split(key, len(channels) + 1)
         convs, c_in = [], c
         for k, c_out in zip(keys, channels):
-            convs.append(eqx.nn.Conv2d(c_in, c_out, 4, stride=2, key=k))
+            conv = eqx.nn.Conv2d(c_in, c_out, 4, stride=2, key=k)
+            he = jnp.sqrt(6.0)  # Equinox draws U(±1/√fan_in); He scaling keeps ReLU activations O(1)
+            convs.append(eqx.tree_at(lambda m: m.weight, conv, conv.weight * he))
             c_in, h, w = c_out, _conv_out(h), _conv_out(w)
         self.convs = tuple(convs)
         self.linear = eqx.nn.Linear(c_in * h * w, latent, key=keys[-1])
 
     def __call__(self, frame: jax.Array) -> jax.Array:
+        frame = (frame - jnp.mean(frame)) / (jnp.std(frame) + 1e-3)  # per-frame standardisation
         y = jnp.moveaxis(frame, -1, 0)  # (C, H, W)
         for conv in self.convs:
             y = jax.nn.relu(conv(y))
-        return jnp.tanh(self.linear(y.ravel()))
+        v = self.linear(y.ravel())
+        return jnp.tanh((v - jnp.mean(v)) / (jnp.std(v) + 1e-6))  # normalised, so the latent is O(1)
 
 
 def pooled(frame: jax.Array, pool: int) -> jax.Array:

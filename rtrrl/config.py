@@ -51,7 +51,7 @@ class PretrainConfig:
     epochs: int = num(20, ge=1)
     lr: float = num(1e-3, gt=0)
     seq_len: int = num(32, ge=1)
-    batch_size: int = num(8, ge=1)
+    batch_size: int = num(2, ge=1)
     rec_weight: float = num(1.0, ge=0)
     val_fraction: float = num(0.1, ge=0, le=0.9)
 

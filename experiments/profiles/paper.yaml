@@ -14,7 +14,7 @@ pretrain:
   epochs: 20
   lr: 0.001
   seq_len: 32
-  batch_size: 8
+  batch_size: 2
   rec_weight: 1.0
   val_fraction: 0.1
 env:

@@ -94,12 +94,13 @@ def finetune(
     summed_info: tuple[str, ...] = (),
     record: Callable | None = None,
     step_counter: Callable[[gym.Env], object] | None = None,
+    on_lap: Callable[[dict], None] | None = None,
     progress: bool = True,
 ) -> list[dict]:
     """Fine-tune `model`'s actor for `laps` laps (resuming from `folder`); returns all lap summaries.
 
     `step_counter(env)` returns an object with a `total_steps` attribute to restore on resume (the steering
-    shift counts steps across laps).
+    shift counts steps across laps); `on_lap(summary)` is called after each lap is checkpointed.
     """
     agent = Agent(spec.policy, config, spec.input_size, spec.cell, spec.hidden, tuple(sorted(spec.cell_options.items())))
     state = agent.init(jax.random.PRNGKey(seed), actor=model.actor)
@@ -116,7 +117,7 @@ def finetune(
     total_steps = [env_steps]
     bar = tqdm(total=laps, initial=len(summaries), desc=f"fine-tune {spec.cell}", unit="lap", disable=not progress)
 
-    def on_lap(index, summary, trace, buffers_now):
+    def lap_done(index, summary, trace, buffers_now):
         lap = len(summaries)
         total_steps[0] += summary["steps"]
         summaries.append({"lap": lap, **summary})
@@ -125,12 +126,14 @@ def finetune(
         store.save(summaries, traces, buffers_now, total_steps[0])
         bar.update(1)
         bar.set_postfix(lap=lap, ret=f"{summary['return']:.1f}")
+        if on_lap is not None:
+            on_lap(summaries[-1])
 
     remaining = laps - len(summaries)
     if remaining > 0:
         buffers, _ = run_online(
             env, compiled, buffers, episodes=remaining, seed=seed, reset_seed=track_seed,
-            summed_info=summed_info, record=record, on_episode=on_lap,
+            summed_info=summed_info, record=record, on_episode=lap_done,
         )
     bar.close()
     final = compiled.unpack(buffers)

@@ -1,0 +1,61 @@
+"""Bayesian (TPE) sweep over the paper's table of RTRRL hyperparameters.
+
+    python sweeps/bayes.py --trials 100                         # paper profile, journal under sweeps/results/
+    python sweeps/bayes.py --trials 3 --profile smoke --workers 2
+    python sweeps/bayes.py --trials 100 --storage postgresql+psycopg2://user@host/rtrrl --study-name bayes-lru
+
+Search space (paper, Bayesian table): actor lr log-uniform [1e-7, 1e-4], critic lr log-uniform [1e-5, 1e-2],
+parameter-change penalty {0, 1e-2, 1e-5}, actor warmup {0, 1000, 3000} steps, and the actor-lr decay
+schedule {constant, linear, cosine, exponential}. Needs pretrained checkpoints (`dvc repro pretrain`).
+"""
+
+from __future__ import annotations
+
+import driver
+import optuna
+
+from objective import Diverged
+
+
+def suggest(trial: optuna.Trial) -> dict:
+    return {
+        "actor_lr": trial.suggest_float("actor_lr", 1e-7, 1e-4, log=True),
+        "critic_lr": trial.suggest_float("critic_lr", 1e-5, 1e-2, log=True),
+        "penalty": trial.suggest_categorical("penalty", [0.0, 1e-2, 1e-5]),
+        "warmup_steps": trial.suggest_categorical("warmup_steps", [0, 1000, 3000]),
+        "decay": trial.suggest_categorical("decay", ["constant", "linear", "cosine", "exponential"]),
+    }
+
+
+def open_study(args, seed: int | None = None) -> optuna.Study:
+    return optuna.create_study(
+        study_name=args.study_name, storage=driver.storage(args.storage, args.study_name), direction="maximize",
+        sampler=optuna.samplers.TPESampler(seed=seed), pruner=optuna.pruners.MedianPruner(n_warmup_steps=1),
+        load_if_exists=True,
+    )
+
+
+def worker(args, index: int, n_trials: int):
+    driver.worker_setup(index)
+    study = open_study(args, seed=args.sampler_seed + index)
+    objective = driver.objective_for(args, driver.load(args), suggest)
+    study.optimize(objective, n_trials=n_trials, catch=(Diverged,), callbacks=[driver.print_trial])
+
+
+def main(argv=None):
+    parser = driver.parser(__doc__)
+    parser.add_argument("--trials", type=int, default=100, help="finished trials the study should have")
+    parser.add_argument("--sampler-seed", type=int, default=0)
+    args = parser.parse_args(argv)
+    params = driver.load(args)  # validate before starting anything
+    args.study_name = args.study_name or f"bayes-{args.cell}-{args.profile or 'params'}"
+    study = open_study(args)
+    remaining = max(args.trials - driver.finished_trials(study), 0)
+    print(f"study {args.study_name}: {driver.finished_trials(study)} trials finished, {remaining} to run "
+          f"with {args.workers} worker(s), {len(params.seeds[: args.seeds_per_trial] if args.seeds_per_trial else params.seeds)} seed(s) per trial")
+    driver.run_workers(worker, args, remaining)
+    driver.write_best(open_study(args), args.best_out)
+
+
+if __name__ == "__main__":
+    main()

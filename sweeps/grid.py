@@ -1,0 +1,80 @@
+"""Grid sweep over the paper's grid table of RTRRL hyperparameters.
+
+    python sweeps/grid.py                     # one factor at a time around params.yaml's values
+    python sweeps/grid.py --full              # the full product (4·3·3·4·4 = 576 points)
+    python sweeps/grid.py --profile smoke --workers 2
+
+Grid (paper): actor lr {1e-3, 1e-4, 1e-5, 1e-6}, critic lr {1e-3, 1e-4, 1e-5}, entropy {0, 1e-3, 1e-4},
+penalty {0, 1e-2, 1e-4, 1e-5}, actor warmup {0, 1000, 3000, 10000}. Every point is one trial; a point whose
+trial failed is queued again when the study is resumed. Needs pretrained checkpoints (`dvc repro pretrain`).
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import driver
+import optuna
+
+from objective import Diverged
+
+GRID = {
+    "actor_lr": [1e-3, 1e-4, 1e-5, 1e-6],
+    "critic_lr": [1e-3, 1e-4, 1e-5],
+    "entropy": [0.0, 1e-3, 1e-4],
+    "penalty": [0.0, 1e-2, 1e-4, 1e-5],
+    "warmup_steps": [0, 1000, 3000, 10000],
+}
+
+
+def points(baseline: dict, full: bool) -> list[dict]:
+    """The grid's points: the full product, or the baseline with one factor changed at a time."""
+    if full:
+        return [dict(zip(GRID, values)) for values in itertools.product(*GRID.values())]
+    out = [dict(baseline)]
+    for name, values in GRID.items():
+        out += [{**baseline, name: v} for v in values if v != baseline[name]]
+    return out
+
+
+def suggest(trial: optuna.Trial) -> dict:
+    return {name: trial.suggest_categorical(name, values) for name, values in GRID.items()}
+
+
+def open_study(args) -> optuna.Study:
+    return optuna.create_study(study_name=args.study_name, storage=driver.storage(args.storage, args.study_name),
+                               direction="maximize", load_if_exists=True)
+
+
+def worker(args, index: int, n_trials: int):
+    driver.worker_setup(index)
+    study = open_study(args)
+    objective = driver.objective_for(args, driver.load(args), suggest)
+    study.optimize(objective, n_trials=n_trials, catch=(Diverged,), callbacks=[driver.print_trial])
+
+
+def main(argv=None):
+    parser = driver.parser(__doc__)
+    parser.add_argument("--full", action="store_true", help="the full product instead of one factor at a time")
+    args = parser.parse_args(argv)
+    params = driver.load(args)
+    args.study_name = args.study_name or f"grid-{'full' if args.full else 'ofat'}-{args.cell}-{args.profile or 'params'}"
+    study = open_study(args)
+    f = params.finetune
+    baseline = {"actor_lr": f.actor_lr, "critic_lr": f.critic_lr, "entropy": f.entropy, "penalty": f.penalty,
+                "warmup_steps": f.warmup_steps}
+    done = {tuple(sorted(t.params.items())) for t in study.get_trials(deepcopy=False)
+            if t.state in (optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED)}
+    queued = {tuple(sorted(t.params.items())) for t in study.get_trials(deepcopy=False)
+              if t.state == optuna.trial.TrialState.WAITING}
+    todo = [p for p in points(baseline, args.full) if tuple(sorted(p.items())) not in done | queued]
+    for point in todo:
+        study.enqueue_trial(point)  # failed points are queued again: GridSampler never retries them
+    waiting = len(study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.WAITING,)))
+    print(f"study {args.study_name}: {len(done)} points done, {waiting} queued, {args.workers} worker(s)")
+    driver.run_workers(worker, args, waiting)
+    driver.write_best(open_study(args), args.best_out)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,72 @@
+"""The sweep objective: fine-tune pretrained CarRacing policies with a trial's hyperparameters, then evaluate.
+
+value = mean over `seeds_per_trial` seeds of the median evaluation return after fine-tuning. Each lap reports
+the running mean lap return as an intermediate value (for pruning). A run that diverges (non-finite
+returns, or the agent's non-finite guard had to skip or restore) raises `Diverged`: the trial FAILS and
+the study goes on; ±inf is never returned as a result.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import optuna
+
+from rtrrl.checkpoint import load_model
+from rtrrl.config import Params, flatten
+from rtrrl.envs.carracing import make_carracing
+from rtrrl.train.bc import as_input
+from rtrrl.train.evaluate import evaluate
+from rtrrl.train.finetune import finetune
+from rtrrl.tracking import child_run
+
+
+class Diverged(RuntimeError):
+    """A fine-tuning run whose numbers are not a result."""
+
+
+def with_finetune(params: Params, values: dict) -> Params:
+    return dataclasses.replace(params, finetune=dataclasses.replace(params.finetune, **values))
+
+
+def run_trial(trial: optuna.Trial, params: Params, values: dict, *, cell: str, seeds: list[int], checkpoints: Path,
+              group: str) -> float:
+    p = with_finetune(params, values)
+    config = p.finetune.agent_config()
+    env = make_carracing(p.env.penalty_k, max_episode_steps=p.env.lap_steps)
+    results = []
+    with child_run(f"sweep:{trial.study.study_name}", group, f"trial-{trial.number}", flatten({"finetune": values}),
+                   {"cell": cell, "trial": trial.number}) as mlrun:
+        lap_returns: list[float] = []
+
+        def report(lap: dict):
+            lap_returns.append(lap["return"])
+            if not math.isfinite(lap["return"]) or lap["mean_skipped"] > 0 or lap["mean_restored"] > 0:
+                raise Diverged(f"trial {trial.number}: non-finite updates in lap {lap['lap']}")
+            trial.report(float(np.mean(lap_returns)), step=len(lap_returns) - 1)
+            if trial.should_prune():
+                raise optuna.TrialPruned()
+
+        for seed in seeds:
+            spec, model, _ = load_model(checkpoints / f"{cell}_{seed}.eqx", expect={"cell": cell})
+            with tempfile.TemporaryDirectory() as folder:
+                try:
+                    laps = finetune(env, spec, model, config, Path(folder), laps=p.finetune.laps, seed=seed,
+                                    track_seed=p.env.finetune_track, on_lap=report, progress=False)
+                except FloatingPointError as err:  # a non-finite state is never checkpointed
+                    raise Diverged(f"trial {trial.number}, seed {seed}: {err}") from err
+                tuned = load_model(Path(folder) / "actor.eqx")[1]
+            for lap in laps:
+                mlrun.log_metrics({f"seed{seed}.lap_return": lap["return"]}, step=lap["lap"])
+            evals = evaluate(env, tuned.actor, spec.policy, p.env.eval_tracks,
+                             encode=lambda o: tuned.encoder(as_input(o)))
+            results.append(float(np.median([e["return"] for e in evals])))
+        value = float(np.mean(results))
+        if not math.isfinite(value):
+            raise Diverged(f"trial {trial.number}: objective {value}")
+        mlrun.log_metrics({"objective": value})
+    return value

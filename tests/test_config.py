@@ -1,0 +1,55 @@
+"""params.yaml parsing: typed values, and one clear message naming key and file for bad input."""
+
+from pathlib import Path
+
+import pytest
+import yaml
+
+from rtrrl.config import ConfigError, load_params
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def write(tmp_path, data, name="params.yaml"):
+    path = tmp_path / name
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+def test_the_paper_profile_and_the_smoke_profile_parse():
+    paper = load_params(ROOT / "experiments/profiles/paper.yaml")
+    assert paper.seeds == [0, 1, 2, 3, 4] and paper.cells == ["ctrnn", "lru", "lrcssm"]
+    assert paper.finetune.actor_lr == 1e-6 and paper.finetune.critic_lr == 1e-5 and paper.finetune.penalty == 1e-5
+    assert paper.finetune.gamma == 0.99 and paper.finetune.lam == 0.95 and paper.finetune.laps == 10
+    assert load_params(ROOT / "params.yaml") == paper
+    smoke = load_params(ROOT / "experiments/profiles/paper.yaml", ROOT / "experiments/profiles/smoke.yaml")
+    assert smoke.seeds == [0] and smoke.finetune.gamma == 0.99  # overrides on top of the paper profile
+
+
+@pytest.mark.parametrize(
+    "override,message",
+    [
+        ({"finetune": {"actor_lr": -1e-3}}, "finetune.actor_lr: -0.001 is below the minimum 0"),
+        ({"finetune": {"lam": 1.5}}, "finetune.lam: 1.5 is above the maximum 1"),
+        ({"finetune": {"laps": "ten"}}, "finetune.laps: expected int, got str 'ten'"),
+        ({"pretrain": {"epoch": 3}}, "pretrain.epoch: unknown key"),
+        ({"colour": "red"}, "colour: unknown key"),
+        ({"finetune": {"decay": "sometimes"}}, "finetune.decay: 'sometimes' is not one of"),
+        ({"cells": ["lru", "gru"]}, "cells: unknown cell type"),
+        ({"seeds": [0, 1.5]}, r"seeds\[1\]: expected int"),
+    ],
+)
+def test_bad_values_name_the_key_and_the_file(tmp_path, override, message):
+    profile = write(tmp_path, override, "bad_profile.yaml")
+    with pytest.raises(ConfigError, match=message) as err:
+        load_params(ROOT / "params.yaml", profile)
+    assert str(profile) in str(err.value)
+
+
+def test_a_missing_or_broken_file_is_named(tmp_path):
+    with pytest.raises(ConfigError, match="nope.yaml: file not found"):
+        load_params(tmp_path / "nope.yaml")
+    broken = tmp_path / "broken.yaml"
+    broken.write_text("finetune: [unclosed")
+    with pytest.raises(ConfigError, match="broken.yaml: not valid YAML"):
+        load_params(broken)

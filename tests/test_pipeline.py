@@ -1,0 +1,52 @@
+"""The smoke pipeline end to end: `dvc repro` in a fresh clone, then the report and the MLflow runs."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def run(cmd, cwd, env):
+    result = subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True)
+    assert result.returncode == 0, f"{cmd} failed:\n{result.stdout[-3000:]}\n{result.stderr[-3000:]}"
+    return result
+
+
+@pytest.mark.slow
+def test_smoke_pipeline_with_dvc_repro_in_a_clone(tmp_path):
+    clone = tmp_path / "clone"
+    subprocess.run(["git", "clone", "-q", str(ROOT), str(clone)], check=True)
+    env = {**os.environ, "DVC_NO_ANALYTICS": "1", "PYTHONPATH": str(clone)}
+    env.pop("MLFLOW_TRACKING_URI", None)
+    run([sys.executable, "experiments/profile.py", "smoke"], clone, env)
+    run(["dvc", "repro"], clone, env)
+
+    report = (clone / "reports/report.md").read_text()
+    for figure in ["pretrain_val_loss", "eval_boxplot", "finetune_laps", "finetune_trajectories", "shift_laps",
+                   "autoencoder", "actions"]:
+        assert (clone / f"reports/carracing/{figure}.png").stat().st_size > 1000, figure
+        assert f"carracing/{figure}.png" in report
+    assert "| lru |" in report
+
+    import mlflow
+
+    client = mlflow.MlflowClient(f"sqlite:///{clone / 'mlflow.db'}")
+    experiment = client.get_experiment_by_name("rtrrl")
+    runs = client.search_runs([experiment.experiment_id], max_results=500)
+    parents = {r.info.run_id: r.data.tags["rtrrl.stage"] for r in runs if r.data.tags.get("rtrrl.parent") == "true"}
+    children = [r for r in runs if "mlflow.parentRunId" in r.data.tags]
+    for stage in ["pretrain", "evaluate_pretrained", "finetune", "evaluate_finetuned", "shift"]:
+        mine = [r for r in children if parents.get(r.data.tags["mlflow.parentRunId"]) == stage]
+        assert sorted((r.data.tags["cell"], r.data.tags["seed"]) for r in mine) == [
+            ("ctrnn", "0"), ("lrcssm", "0"), ("lru", "0")], stage
+        assert all(r.info.status == "FINISHED" for r in mine)
+    pretrain = [r for r in children if parents[r.data.tags["mlflow.parentRunId"]] == "pretrain"][0]
+    history = client.get_metric_history(pretrain.info.run_id, "val_loss")
+    assert [m.step for m in history] == [0, 1]  # one value per epoch
+    finetune = [r for r in children if parents[r.data.tags["mlflow.parentRunId"]] == "finetune"][0]
+    assert [m.step for m in client.get_metric_history(finetune.info.run_id, "return")] == [0, 1]  # per lap
+    assert finetune.data.params["finetune.laps"] == "2"

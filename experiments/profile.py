@@ -21,10 +21,11 @@ PROFILES = Path(__file__).resolve().parent / "profiles"
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("profile", help=f"one of: {', '.join(sorted(p.stem for p in PROFILES.glob('*.yaml')))}")
+    parser.add_argument("profile", help=f"one of: {', '.join(sorted(p.stem for p in PROFILES.glob('*.yaml')))}, "
+                        "or a YAML file of overrides (e.g. a sweep's best parameters)")
     parser.add_argument("--out", type=Path, default=Path("params.yaml"))
     args = parser.parse_args(argv)
-    source = PROFILES / f"{args.profile}.yaml"
+    source = Path(args.profile) if args.profile.endswith((".yaml", ".yml")) else PROFILES / f"{args.profile}.yaml"
     try:
         data = read_yaml(PROFILES / "paper.yaml")
         if args.profile != "paper":

@@ -7,7 +7,7 @@ import json
 from pathlib import Path
 
 from rtrrl.agent import AgentConfig
-from rtrrl.optim import Schedule
+from rtrrl.config import FinetuneConfig
 
 
 def add_agent_arguments(parser: argparse.ArgumentParser):
@@ -26,12 +26,11 @@ def add_agent_arguments(parser: argparse.ArgumentParser):
 
 
 def agent_config(args) -> AgentConfig:
-    return AgentConfig(
-        gamma=args.gamma, lambda_actor=args.lam, lambda_critic=args.lam,
-        actor_lr=Schedule(args.actor_lr, args.warmup_steps, args.decay, args.decay_steps),
-        critic_lr=Schedule(args.critic_lr), entropy=args.entropy, penalty=args.penalty, adam=args.adam,
-        clip_norm=args.clip_norm,
-    )
+    return FinetuneConfig(
+        gamma=args.gamma, lam=args.lam, actor_lr=args.actor_lr, critic_lr=args.critic_lr,
+        warmup_steps=args.warmup_steps, decay=args.decay, decay_steps=args.decay_steps, entropy=args.entropy,
+        penalty=args.penalty, adam=args.adam, clip_norm=args.clip_norm,
+    ).agent_config()
 
 
 def write_json(path: Path, data) -> None:

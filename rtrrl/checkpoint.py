@@ -18,7 +18,6 @@ from pathlib import Path
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from rtrrl.autoencoder import ConvEncoder, PooledDecoder
 from rtrrl.networks import RecurrentNet
@@ -131,7 +130,3 @@ def load_model(path: Path, expect: dict | None = None) -> tuple[ModelSpec, BCMod
         raise CheckpointError(f"{path}: weights do not match the stored architecture {spec} ({err})") from err
     return spec, model, header["meta"]
 
-
-def numpy_tree(tree):
-    """A PyTree of numpy arrays (for logging and comparisons)."""
-    return jax.tree.map(np.asarray, tree)

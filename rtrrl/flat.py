@@ -101,5 +101,3 @@ class Flattener:
             arrays.append(part.astype(leaf.dtype).reshape(leaf.shape))
         return jax.tree.unflatten(self.treedef, arrays)
 
-    def zeros(self) -> Buffers:
-        return Buffers(jnp.zeros(self.sizes[0], self.dtype), jnp.zeros(self.sizes[1], jnp.uint32))

@@ -1,6 +1,9 @@
 """Tanh-squashed Gaussian policy on an arbitrary (possibly asymmetric) action box.
 
-The actor head outputs z = (μ, s) ∈ R^{2A}; σ = min(softplus(s) + σ_min, σ_max). A pre-squash sample
+The actor head outputs z = (μ, s) ∈ R^{2A}; σ = min(softplus(s) + σ_min, σ_max). σ_min = 0.05 by default:
+behaviour cloning drives σ to σ_min on actions that sit on the box boundary (CarRacing's brake is 0 most of
+the time), and the score (u − μ)/σ² then scales RTRRL's steps by 1/σ²; with σ_min = 1e-3 even the paper's
+α_A = 1e-6 moved a cloned CarRacing policy by O(1) per step. A pre-squash sample
 u ~ N(μ, σ) maps to the action a = low + (high − low)(tanh(u) + 1)/2, so
 
     log π(a) = Σ_dims [ log N(u; μ, σ) − log(1 − tanh²u) − log((high − low)/2) ].
@@ -26,7 +29,7 @@ class TanhGaussian:
 
     low: tuple[float, ...]
     high: tuple[float, ...]
-    sigma_min: float = 1e-3
+    sigma_min: float = 0.05
     sigma_max: float = 2.0
 
     def __post_init__(self):

@@ -82,13 +82,12 @@ def run_online(
         obs, reward, terminated, truncated, info = env.step(np.asarray(action))
         if record is not None:
             current.trace.append(record(env, info))
-        obs_next = obs_start = obs
+        obs_next = obs_start = jnp.asarray(obs, jnp.float32)  # one host-to-device copy per step
         if terminated or truncated:
-            obs_start, _ = env.reset(seed=reset_seed)
+            obs_start = jnp.asarray(env.reset(seed=reset_seed)[0], jnp.float32)
         t1 = time.perf_counter()
         buffers, action, metrics = agent.step(
-            buffers, jnp.asarray(obs_next, jnp.float32), jnp.float32(reward), jnp.bool_(terminated),
-            jnp.bool_(truncated), jnp.asarray(obs_start, jnp.float32),
+            buffers, obs_next, jnp.float32(reward), jnp.bool_(terminated), jnp.bool_(truncated), obs_start
         )
         metrics = np.asarray(metrics)  # waits for the step: the next action is ready too
         current.agent_seconds += time.perf_counter() - t1

@@ -12,8 +12,10 @@ Per transition (o_t, a_t, r_t, o_{t+1}), with all forward passes at the current 
 
 At an episode end (term or trunc) the eligibility traces are cleared, and the actor and critic restart
 from x_start (the new episode's first observation) with fresh states and traces. A step whose update
-makes anything non-finite is skipped and counted; after `max_skips` skips in a row the parameters return
-to the last good snapshot (taken at every clean episode end) and all states and traces reset.
+makes anything non-finite is skipped and counted; a non-finite recurrent state or trace also restarts
+both networks at x_start (states can overflow while the parameters stay finite); after `max_skips` skips
+in a row the parameters return to the last good snapshot (taken at every clean episode end) and all
+states and traces reset.
 
 `Agent` is static configuration; `AgentState` is one PyTree; `Agent.compile` gives the per-step functions
 over flat buffers (two arrays in, two out, donated) that the fine-tuning loop calls.
@@ -175,14 +177,6 @@ class Agent:
         state, traces, z = net.step_traced(rec.state, rec.traces, x, reset)
         return Recurrent(state, traces, x, z)
 
-    def _restart(self, s: AgentState, x) -> tuple[Recurrent, Recurrent]:
-        """Both networks at the first observation x of an episode."""
-        fresh = lambda net: Recurrent(net.cell.init_state(), net.cell.init_traces(), x, jnp.zeros(net.out_size, x.dtype))
-        return (
-            self._advance(s.actor, fresh(s.actor), x, True),
-            self._advance(s.critic, fresh(s.critic), x, True),
-        )
-
     def _sample(self, s: AgentState, actor_rec: Recurrent):
         key, k = jax.random.split(s.key)
         u = self.policy.sample(k, actor_rec.z)
@@ -194,7 +188,8 @@ class Agent:
 
     def begin(self, s: AgentState, x) -> tuple[AgentState, jax.Array]:
         """Observe the first observation of a run; returns the first action."""
-        actor_rec, critic_rec = self._restart(s, x)
+        actor_rec = self._advance(s.actor, s.actor_rec, x, True)
+        critic_rec = self._advance(s.critic, s.critic_rec, x, True)
         u, key = self._sample(s, actor_rec)
         s = s._replace(actor_rec=actor_rec, critic_rec=critic_rec, u=u, key=key, discount=jnp.ones_like(s.discount))
         return s, self._action(u)
@@ -230,6 +225,7 @@ class Agent:
         done = jnp.logical_or(terminated, truncated)
         # forward passes at the current parameters
         critic_next = self._advance(s.critic, s.critic_rec, x_next, False)
+        states_ok = _tree_all_finite((s.actor_rec, critic_next))
         v_now, v_next = s.critic_rec.z[0], critic_next.z[0]
         td = reward + c.gamma * (1.0 - terminated.astype(v_next.dtype)) * v_next - v_now
         # eligibility traces
@@ -247,7 +243,8 @@ class Agent:
         critic, opt_critic, _ = self.rule_critic.apply(s.critic, d_critic, s.opt_critic, s.step)
         actor, critic = actor.project(), critic.project()
 
-        ok = _tree_all_finite((actor, critic, td))
+        # the guard: a non-finite update is skipped; non-finite states or traces also restart both networks
+        ok = jnp.logical_and(states_ok, _tree_all_finite((actor, critic, td)))
         skips_in_row = jnp.where(ok, 0, s.skips_in_row + 1)
         restore = skips_in_row >= c.max_skips
         keep = lambda new, old: jax.tree.map(lambda n, o: jnp.where(ok, n, o), new, old)
@@ -256,13 +253,15 @@ class Agent:
         e_actor, e_critic = keep(e_actor, s.e_actor), keep(e_critic, s.e_critic)
         actor, critic = jax.tree.map(lambda g, p: jnp.where(restore, g, p), s.good, (actor, critic))
 
-        # next time step: continue, or restart both networks at x_start
-        restart = jnp.logical_or(done, restore)
-        actor_cont = self._advance(s.actor, s.actor_rec, x_next, False)
-        actor_rec, critic_rec = jax.lax.cond(
+        # next time step: continue at x_next, or restart both networks at x_start. The actor takes one
+        # step either way (at its pre-update parameters, like every forward pass); the critic's
+        # continuation is critic_next, its restart is only computed when needed.
+        restart = jnp.logical_or(jnp.logical_or(done, restore), ~states_ok)
+        actor_rec = self._advance(s.actor, s.actor_rec, jnp.where(restart, x_start, x_next), restart)
+        critic_rec = jax.lax.cond(
             restart,
-            lambda: self._restart(s._replace(actor=actor, critic=critic), x_start),
-            lambda: (actor_cont, critic_next),
+            lambda: self._advance(s.critic, s.critic_rec, x_start, True),
+            lambda: critic_next,
         )
         clear = lambda tree: jax.tree.map(lambda t: jnp.where(restart, jnp.zeros_like(t), t), tree)
         e_actor, e_critic = clear(e_actor), clear(e_critic)

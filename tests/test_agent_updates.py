@@ -90,6 +90,24 @@ def test_non_finite_steps_are_skipped_then_parameters_restored():
     assert not bool(m[STEP_METRICS.index("skipped")]) and np.all(np.isfinite(flat_params(s.actor)))
 
 
+@pytest.mark.parametrize("net", ["actor_rec", "critic_rec"])
+def test_a_non_finite_state_restarts_both_networks_with_the_parameters_unchanged(net):
+    agent, s = make(AgentConfig(actor_lr=Schedule(1e-3), critic_lr=Schedule(1e-3)))
+    rec = getattr(s, net)
+    s = s._replace(**{net: rec._replace(state=jax.tree.map(lambda a: jnp.full_like(a, jnp.inf), rec.state))})
+    x, x_start = jnp.ones(3), -jnp.ones(3)
+    s2, a, m = jax.jit(agent.step)(s, x, 1.0, F, F, x_start)
+    assert bool(m[STEP_METRICS.index("skipped")]) and int(s2.skips_total) == 1
+    np.testing.assert_array_equal(flat_params(s2.actor), flat_params(s.actor))
+    np.testing.assert_array_equal(flat_params(s2.critic), flat_params(s.critic))
+    fresh, _ = agent.begin(s, x_start)  # both networks restarted at x_start, traces cleared
+    for name in ("actor_rec", "critic_rec"):
+        for got, want in zip(jax.tree.leaves(getattr(s2, name)), jax.tree.leaves(getattr(fresh, name)), strict=True):
+            np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-7)
+    assert np.all(np.isfinite(np.asarray(a)))
+    assert all(float(jnp.abs(e).max()) == 0.0 for e in jax.tree.leaves((s2.e_actor, s2.e_critic)))
+
+
 @pytest.mark.parametrize("cell", ["ctrnn", "lru", "lrcssm"])
 def test_flat_compiled_step_matches_the_pytree_step(cell):
     agent, s = make(AgentConfig(actor_lr=Schedule(1e-3), critic_lr=Schedule(1e-3), adam=True), cell=cell)

@@ -26,6 +26,8 @@ def add_agent_arguments(parser: argparse.ArgumentParser):
     g.add_argument("--entropy", type=float, default=0.0)
     g.add_argument("--penalty", type=float, default=1e-5, help="β of the parameter-change penalty")
     g.add_argument("--adam", action="store_true", help="Adam on the ascent direction instead of plain SGD")
+    g.add_argument("--critic-adam", action=argparse.BooleanOptionalAction, default=None,
+                   help="Adam (or, with --no-critic-adam, SGD) for the critic only; default: as --adam")
     g.add_argument("--clip-norm", type=float, default=None)
 
 
@@ -33,7 +35,8 @@ def agent_config(args) -> AgentConfig:
     return FinetuneConfig(
         gamma=args.gamma, lam=args.lam, actor_lr=args.actor_lr, critic_lr=args.critic_lr,
         warmup_steps=args.warmup_steps, decay=args.decay, decay_steps=args.decay_steps, entropy=args.entropy,
-        penalty=args.penalty, adam=args.adam, clip_norm=args.clip_norm,
+        penalty=args.penalty, adam=args.adam, critic_adam=args.critic_adam,
+        clip_norm=args.clip_norm,
     ).agent_config()
 
 

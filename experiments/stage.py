@@ -79,6 +79,8 @@ def agent_argv(f) -> list[str]:
             "--entropy", str(f.entropy), "--penalty", str(f.penalty)]
     if f.adam:
         argv.append("--adam")
+    if f.critic_adam is not None:
+        argv.append("--critic-adam" if f.critic_adam else "--no-critic-adam")
     if f.clip_norm is not None:
         argv += ["--clip-norm", str(f.clip_norm)]
     return argv

@@ -54,6 +54,7 @@ class AgentConfig:
     penalty: float = 1e-5
     penalty_eps: float | None = None  # None: β‖Δθ‖²; else β·sqrt(‖Δθ‖² + ε²), the un-squared norm
     adam: bool = False
+    critic_adam: bool | None = None  # Adam for the critic only; None: as `adam`
     clip_norm: float | None = None
     discount_accumulator: bool = False  # the original RTRRL code's I ← γ I on the actor's step size
     max_skips: int = 10
@@ -137,7 +138,8 @@ class Agent:
     @property
     def rule_critic(self) -> UpdateRule:
         c = self.config
-        return UpdateRule(c.critic_lr, adam=c.adam, clip_norm=c.clip_norm)
+        adam = c.adam if c.critic_adam is None else c.critic_adam
+        return UpdateRule(c.critic_lr, adam=adam, clip_norm=c.clip_norm)
 
     # -- construction -----------------------------------------------------------------------------
     def new_actor(self, key, dtype=jnp.float32) -> RecurrentNet:

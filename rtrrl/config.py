@@ -77,6 +77,7 @@ class FinetuneConfig:
     entropy: float = num(0.0, ge=0)
     penalty: float = num(1e-5, ge=0)
     adam: bool = False
+    critic_adam: bool | None = None  # None: as `adam`
     clip_norm: float | None = None
 
     def agent_config(self) -> AgentConfig:
@@ -84,7 +85,7 @@ class FinetuneConfig:
             gamma=self.gamma, lambda_actor=self.lam, lambda_critic=self.lam,
             actor_lr=Schedule(self.actor_lr, self.warmup_steps, self.decay, self.decay_steps),
             critic_lr=Schedule(self.critic_lr), entropy=self.entropy, penalty=self.penalty, adam=self.adam,
-            clip_norm=self.clip_norm,
+            critic_adam=self.critic_adam, clip_norm=self.clip_norm,
         )
 
 

@@ -34,6 +34,7 @@ finetune:         # the paper's RTRRL table
   entropy: 0.0
   penalty: 1.0e-5
   adam: false
+  critic_adam: null   # Adam for the critic only (true/false); null: as adam
   clip_norm: null
 shift:            # steering offset delta_s after N_s total steps
   delta: 0.2

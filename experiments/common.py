@@ -29,6 +29,8 @@ def add_agent_arguments(parser: argparse.ArgumentParser):
     g.add_argument("--critic-adam", action=argparse.BooleanOptionalAction, default=None,
                    help="Adam (or, with --no-critic-adam, SGD) for the critic only; default: as --adam")
     g.add_argument("--clip-norm", type=float, default=None)
+    g.add_argument("--feedback", choices=["random", "readout"], default="random",
+                   help="CT-RNN (RFLO): output error through a fixed random B (feedback alignment) or the readout's Wᵀ")
 
 
 def agent_config(args) -> AgentConfig:
@@ -36,7 +38,7 @@ def agent_config(args) -> AgentConfig:
         gamma=args.gamma, lam=args.lam, actor_lr=args.actor_lr, critic_lr=args.critic_lr,
         warmup_steps=args.warmup_steps, decay=args.decay, decay_steps=args.decay_steps, entropy=args.entropy,
         penalty=args.penalty, adam=args.adam, critic_adam=args.critic_adam,
-        clip_norm=args.clip_norm,
+        clip_norm=args.clip_norm, feedback=args.feedback,
     ).agent_config()
 
 

@@ -56,6 +56,7 @@ class AgentConfig:
     adam: bool = False
     critic_adam: bool | None = None  # Adam for the critic only; None: as `adam`
     clip_norm: float | None = None
+    feedback: str = "random"  # RFLO cells get the output error through "random" B or the "readout"'s Wᵀ
     discount_accumulator: bool = False  # the original RTRRL code's I ← γ I on the actor's step size
     max_skips: int = 10
 
@@ -66,6 +67,8 @@ class AgentConfig:
         for name in ("entropy", "penalty"):
             if not getattr(self, name) >= 0.0:
                 raise ValueError(f"{name} must be ≥ 0, got {getattr(self, name)}")
+        if self.feedback not in ("random", "readout"):
+            raise ValueError(f"feedback must be 'random' or 'readout', got {self.feedback!r}")
         if self.max_skips < 1:
             raise ValueError(f"max_skips must be ≥ 1, got {self.max_skips}")
 
@@ -163,9 +166,10 @@ class Agent:
             net.cell.init_state(), net.cell.init_traces(), jnp.zeros(self.obs_size, dtype), jnp.zeros(net.out_size, dtype)
         )
         i32 = lambda v: jnp.asarray(v, jnp.int32)
+        feedback = lambda net, k: net.feedback_matrix(k) if self.config.feedback == "random" else None
         return AgentState(
             actor=actor, critic=critic, actor_pre=actor, good=(actor, critic),
-            actor_feedback=actor.feedback_matrix(k_fa), critic_feedback=critic.feedback_matrix(k_fc),
+            actor_feedback=feedback(actor, k_fa), critic_feedback=feedback(critic, k_fc),
             actor_rec=blank(actor), critic_rec=blank(critic),
             e_actor=_zeros(actor), e_critic=_zeros(critic),
             opt_actor=self.rule_actor.init(actor), opt_critic=self.rule_critic.init(critic),

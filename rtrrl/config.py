@@ -79,13 +79,14 @@ class FinetuneConfig:
     adam: bool = False
     critic_adam: bool | None = None  # None: as `adam`
     clip_norm: float | None = None
+    feedback: Literal["random", "readout"] = "random"  # how CT-RNN (RFLO) receives the output error
 
     def agent_config(self) -> AgentConfig:
         return AgentConfig(
             gamma=self.gamma, lambda_actor=self.lam, lambda_critic=self.lam,
             actor_lr=Schedule(self.actor_lr, self.warmup_steps, self.decay, self.decay_steps),
             critic_lr=Schedule(self.critic_lr), entropy=self.entropy, penalty=self.penalty, adam=self.adam,
-            critic_adam=self.critic_adam, clip_norm=self.clip_norm,
+            critic_adam=self.critic_adam, clip_norm=self.clip_norm, feedback=self.feedback,
         )
 
 

@@ -36,6 +36,7 @@ finetune:         # the paper's RTRRL table
   adam: false
   critic_adam: null   # Adam for the critic only (true/false); null: as adam
   clip_norm: null
+  feedback: random    # CT-RNN (RFLO) output error: random (feedback alignment) or readout (its Wᵀ)
 shift:            # steering offset delta_s after N_s total steps
   delta: 0.2
   after_steps: 10000

@@ -112,6 +112,20 @@ def _tree_all_finite(tree) -> jax.Array:
     return jnp.all(jnp.stack([jnp.all(jnp.isfinite(leaf)) for leaf in jax.tree.leaves(tree)]))
 
 
+def cond_or_select(pred, when_true, when_false, batch_axis: str | None = None):
+    """`when_true() if pred else when_false()`, evaluating `when_true` only when it is needed.
+
+    Unbatched this is `lax.cond`. Under `jax.vmap(..., axis_name=batch_axis)` a cond on a batched predicate
+    would run both branches for every agent; here `when_true` runs only when some agent in the batch needs
+    it (a psum over the batch decides), and is then selected per agent.
+    """
+    if batch_axis is None:
+        return jax.lax.cond(pred, when_true, when_false)
+    anyone = jax.lax.psum(pred.astype(jnp.int32), batch_axis) > 0
+    select = lambda: jax.tree.map(lambda t, f: jnp.where(pred, t, f), when_true(), when_false())
+    return jax.lax.cond(anyone, select, when_false)
+
+
 def _axpy(a, x, y):
     """a·x + y over matching PyTrees."""
     return jax.tree.map(lambda xi, yi: a * xi + yi, x, y)
@@ -225,8 +239,11 @@ class Agent:
         return jax.tree.map(lambda d: c.penalty * d / norm, diff)
 
     # -- the step ---------------------------------------------------------------------------------
-    def step(self, s: AgentState, x_next, reward, terminated, truncated, x_start):
-        """One RTRRL update for the transition into x_next; returns (state, next action, metrics)."""
+    def step(self, s: AgentState, x_next, reward, terminated, truncated, x_start, batch_axis: str | None = None):
+        """One RTRRL update for the transition into x_next; returns (state, next action, metrics).
+
+        `batch_axis`: the vmap axis name when several agents step together (see `cond_or_select`).
+        """
         c = self.config
         done = jnp.logical_or(terminated, truncated)
         # forward passes at the current parameters
@@ -264,10 +281,8 @@ class Agent:
         # continuation is critic_next, its restart is only computed when needed.
         restart = jnp.logical_or(jnp.logical_or(done, restore), ~states_ok)
         actor_rec = self._advance(s.actor, s.actor_rec, jnp.where(restart, x_start, x_next), restart)
-        critic_rec = jax.lax.cond(
-            restart,
-            lambda: self._advance(s.critic, s.critic_rec, x_start, True),
-            lambda: critic_next,
+        critic_rec = cond_or_select(
+            restart, lambda: self._advance(s.critic, s.critic_rec, x_start, True), lambda: critic_next, batch_axis
         )
         clear = lambda tree: jax.tree.map(lambda t: jnp.where(restart, jnp.zeros_like(t), t), tree)
         e_actor, e_critic = clear(e_actor), clear(e_critic)
@@ -311,6 +326,7 @@ class CompiledAgent:
         """
         flat = Flattener.of(example)
         encode = encode or (lambda obs: jnp.asarray(obs, jnp.float32))
+        axis = "agents" if vmapped else None
 
         def begin(buffers, obs):
             s, a = agent.begin(flat.unpack(buffers), encode(obs))
@@ -320,12 +336,12 @@ class CompiledAgent:
             x_next = encode(obs_next)
             # the new episode's first observation is only encoded when there is one
             done = jnp.logical_or(terminated, truncated)
-            x_start = jax.lax.cond(done, encode, lambda _: x_next, obs_start)
-            s, a, m = agent.step(flat.unpack(buffers), x_next, reward, terminated, truncated, x_start)
+            x_start = cond_or_select(done, lambda: encode(obs_start), lambda: x_next, axis)
+            s, a, m = agent.step(flat.unpack(buffers), x_next, reward, terminated, truncated, x_start, axis)
             return flat.pack(s), a, m
 
         if vmapped:
-            begin, step = jax.vmap(begin), jax.vmap(step)
+            begin, step = jax.vmap(begin), jax.vmap(step, axis_name=axis)
         return cls(agent, flat, jax.jit(begin, donate_argnums=0), jax.jit(step, donate_argnums=0))
 
     def pack(self, s: AgentState) -> Buffers:

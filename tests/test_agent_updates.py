@@ -120,3 +120,28 @@ def test_flat_compiled_step_matches_the_pytree_step(cell):
         np.testing.assert_allclose(a_flat, a, rtol=1e-5, atol=1e-6)
         np.testing.assert_allclose(m_flat, m, rtol=1e-4, atol=1e-6)
     np.testing.assert_allclose(flat_params(compiled.unpack(buffers).actor), flat_params(s.actor), rtol=1e-5, atol=1e-6)
+
+
+def test_vmapped_agents_step_like_separate_agents_with_episode_ends_in_some():
+    config = AgentConfig(actor_lr=Schedule(1e-3), critic_lr=Schedule(1e-3), adam=True)
+    agent = Agent.create(3, [-1.0, 0.0], [1.0, 1.0], cell="lru", hidden_size=8, config=config)
+    states = [agent.init(jax.random.PRNGKey(i)) for i in range(3)]
+    single, batched = agent.compile(states[0]), agent.compile(states[0], vmapped=True)
+    x = jnp.linspace(-1, 1, 9).reshape(3, 3)
+    separate = [single.begin(single.pack(s), x[i])[0] for i, s in enumerate(states)]
+    stacked = batched.begin(jax.tree.map(lambda *b: jnp.stack(b), *[single.pack(s) for s in states]), x)[0]
+    # t = 0: nobody's episode ends; t = 1: agent 1 truncates; t = 2: agents 0 and 2 terminate
+    ends = [(F, F, F), (F, True, F), (True, F, True)]
+    for t, terminated_or_truncated in enumerate(ends):
+        done = jnp.array(terminated_or_truncated)
+        term, trunc = done & (t == 2), done & (t == 1)
+        obs, start = x * (t + 1), -x * (t + 2)
+        stacked, a_b, m_b = batched.step(stacked, obs, jnp.full(3, 0.5), term, trunc, start)
+        for i in range(3):
+            separate[i], a, m = single.step(separate[i], obs[i], 0.5, term[i], trunc[i], start[i])
+            np.testing.assert_allclose(a_b[i], a, rtol=1e-5, atol=1e-6)
+            np.testing.assert_allclose(m_b[i], m, rtol=1e-4, atol=1e-6)
+    for i in range(3):
+        got = jax.tree.map(lambda b: b[i], stacked)
+        np.testing.assert_allclose(flat_params(batched.unpack(got).critic_rec), flat_params(single.unpack(separate[i]).critic_rec),
+                                   rtol=1e-5, atol=1e-6)

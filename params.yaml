@@ -29,6 +29,7 @@ finetune:         # the paper's RTRRL table
   actor_lr: 1.0e-6
   critic_lr: 1.0e-5
   warmup_steps: 0
+  delay_steps: 0      # actor lr 0 for the first N steps (the critic learns first)
   decay: constant
   decay_steps: 10000
   entropy: 0.0

@@ -21,6 +21,7 @@ def add_agent_arguments(parser: argparse.ArgumentParser):
     g.add_argument("--actor-lr", type=float, default=1e-6)
     g.add_argument("--critic-lr", type=float, default=1e-5)
     g.add_argument("--warmup-steps", type=int, default=0, help="linear actor-lr warmup from 0")
+    g.add_argument("--delay-steps", type=int, default=0, help="actor lr 0 for the first N steps (the critic learns first)")
     g.add_argument("--decay", choices=["constant", "linear", "cosine", "exponential"], default="constant")
     g.add_argument("--decay-steps", type=int, default=10_000)
     g.add_argument("--entropy", type=float, default=0.0)
@@ -36,8 +37,8 @@ def add_agent_arguments(parser: argparse.ArgumentParser):
 def agent_config(args) -> AgentConfig:
     return FinetuneConfig(
         gamma=args.gamma, lam=args.lam, actor_lr=args.actor_lr, critic_lr=args.critic_lr,
-        warmup_steps=args.warmup_steps, decay=args.decay, decay_steps=args.decay_steps, entropy=args.entropy,
-        penalty=args.penalty, adam=args.adam, critic_adam=args.critic_adam,
+        warmup_steps=args.warmup_steps, delay_steps=args.delay_steps, decay=args.decay, decay_steps=args.decay_steps,
+        entropy=args.entropy, penalty=args.penalty, adam=args.adam, critic_adam=args.critic_adam,
         clip_norm=args.clip_norm, feedback=args.feedback,
     ).agent_config()
 

@@ -72,6 +72,7 @@ class FinetuneConfig:
     actor_lr: float = num(1e-6, ge=0)
     critic_lr: float = num(1e-5, ge=0)
     warmup_steps: int = num(0, ge=0)
+    delay_steps: int = num(0, ge=0)  # actor lr 0 for the first N steps: the critic learns first
     decay: Literal["constant", "linear", "cosine", "exponential"] = "constant"
     decay_steps: int = num(10_000, ge=1)
     entropy: float = num(0.0, ge=0)
@@ -84,7 +85,8 @@ class FinetuneConfig:
     def agent_config(self) -> AgentConfig:
         return AgentConfig(
             gamma=self.gamma, lambda_actor=self.lam, lambda_critic=self.lam,
-            actor_lr=Schedule(self.actor_lr, self.warmup_steps, self.decay, self.decay_steps),
+            actor_lr=Schedule(self.actor_lr, self.warmup_steps, self.decay, self.decay_steps,
+                              delay_steps=self.delay_steps),
             critic_lr=Schedule(self.critic_lr), entropy=self.entropy, penalty=self.penalty, adam=self.adam,
             critic_adam=self.critic_adam, clip_norm=self.clip_norm, feedback=self.feedback,
         )

@@ -19,7 +19,8 @@ Decay = Literal["constant", "linear", "cosine", "exponential"]
 
 @dataclass(frozen=True)
 class Schedule:
-    """α_t: linear warmup from 0 over `warmup_steps`, then a decay over `decay_steps`.
+    """α_t: 0 for `delay_steps` (e.g. the critic learns first), a linear warmup from 0 over `warmup_steps`,
+    then a decay over `decay_steps`.
 
     linear/cosine decay to `final_fraction`·lr at `decay_steps` after warmup; exponential multiplies by
     `final_fraction` every `decay_steps`.
@@ -30,12 +31,13 @@ class Schedule:
     decay: Decay = "constant"
     decay_steps: int = 10_000
     final_fraction: float = 0.1
+    delay_steps: int = 0
 
     def __post_init__(self):
         if not self.lr >= 0:
             raise ValueError(f"learning rate must be ≥ 0, got {self.lr}")
-        if self.warmup_steps < 0 or self.decay_steps <= 0:
-            raise ValueError("warmup_steps must be ≥ 0 and decay_steps > 0")
+        if self.warmup_steps < 0 or self.delay_steps < 0 or self.decay_steps <= 0:
+            raise ValueError("warmup_steps and delay_steps must be ≥ 0 and decay_steps > 0")
         if self.decay not in ("constant", "linear", "cosine", "exponential"):
             raise ValueError(f"unknown decay {self.decay!r}")
         if not 0.0 <= self.final_fraction <= 1.0:
@@ -49,10 +51,13 @@ class Schedule:
             "cosine": optax.cosine_decay_schedule(lr, self.decay_steps, alpha=self.final_fraction),
             "exponential": optax.exponential_decay(lr, self.decay_steps, self.final_fraction),
         }
-        if self.warmup_steps == 0:
-            return decays[self.decay]
-        warmup = optax.linear_schedule(0.0, lr, self.warmup_steps)
-        return optax.join_schedules([warmup, decays[self.decay]], [self.warmup_steps])
+        schedule = decays[self.decay]
+        if self.warmup_steps > 0:
+            warmup = optax.linear_schedule(0.0, lr, self.warmup_steps)
+            schedule = optax.join_schedules([warmup, schedule], [self.warmup_steps])
+        if self.delay_steps > 0:
+            schedule = optax.join_schedules([optax.constant_schedule(0.0), schedule], [self.delay_steps])
+        return schedule
 
 
 @dataclass(frozen=True)

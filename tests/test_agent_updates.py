@@ -58,6 +58,9 @@ def test_warmup_and_decay_schedules():
     sched = Schedule(1e-3, warmup_steps=100, decay="linear", decay_steps=1000, final_fraction=0.0).optax()
     np.testing.assert_allclose([sched(0), sched(50), sched(100), sched(600), sched(1100)],
                                [0.0, 5e-4, 1e-3, 5e-4, 0.0], atol=1e-9)
+    delayed = Schedule(1e-3, warmup_steps=100, delay_steps=200).optax()
+    np.testing.assert_allclose([delayed(0), delayed(199), delayed(250), delayed(300), delayed(5000)],
+                               [0.0, 0.0, 5e-4, 1e-3, 1e-3], atol=1e-9)
     with pytest.raises(ValueError, match="learning rate"):
         Schedule(-1.0)
 

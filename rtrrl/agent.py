@@ -276,11 +276,13 @@ class Agent:
         e_actor, e_critic = keep(e_actor, s.e_actor), keep(e_critic, s.e_critic)
         actor, critic = jax.tree.map(lambda g, p: jnp.where(restore, g, p), s.good, (actor, critic))
 
-        # next time step: continue at x_next, or restart both networks at x_start. The actor takes one
-        # step either way (at its pre-update parameters, like every forward pass); the critic's
-        # continuation is critic_next, its restart is only computed when needed.
+        # next time step: continue at x_next, or restart both networks at x_start (forward passes at the
+        # pre-update parameters; the critic's continuation is critic_next, computed above)
         restart = jnp.logical_or(jnp.logical_or(done, restore), ~states_ok)
-        actor_rec = self._advance(s.actor, s.actor_rec, jnp.where(restart, x_start, x_next), restart)
+        actor_rec = cond_or_select(
+            restart, lambda: self._advance(s.actor, s.actor_rec, x_start, True),
+            lambda: self._advance(s.actor, s.actor_rec, x_next, False), batch_axis,
+        )
         critic_rec = cond_or_select(
             restart, lambda: self._advance(s.critic, s.critic_rec, x_start, True), lambda: critic_next, batch_axis
         )

@@ -276,15 +276,16 @@ class Agent:
         e_actor, e_critic = keep(e_actor, s.e_actor), keep(e_critic, s.e_critic)
         actor, critic = jax.tree.map(lambda g, p: jnp.where(restore, g, p), s.good, (actor, critic))
 
-        # next time step: continue at x_next, or restart both networks at x_start (forward passes at the
-        # pre-update parameters; the critic's continuation is critic_next, computed above)
+        # next time step: continue at x_next (at the pre-update parameters, like every forward pass; the
+        # critic's continuation is critic_next), or restart both networks at x_start with the parameters
+        # the next update will use (after a restore: the good ones)
         restart = jnp.logical_or(jnp.logical_or(done, restore), ~states_ok)
         actor_rec = cond_or_select(
-            restart, lambda: self._advance(s.actor, s.actor_rec, x_start, True),
+            restart, lambda: self._advance(actor, s.actor_rec, x_start, True),
             lambda: self._advance(s.actor, s.actor_rec, x_next, False), batch_axis,
         )
         critic_rec = cond_or_select(
-            restart, lambda: self._advance(s.critic, s.critic_rec, x_start, True), lambda: critic_next, batch_axis
+            restart, lambda: self._advance(critic, s.critic_rec, x_start, True), lambda: critic_next, batch_axis
         )
         clear = lambda tree: jax.tree.map(lambda t: jnp.where(restart, jnp.zeros_like(t), t), tree)
         e_actor, e_critic = clear(e_actor), clear(e_critic)

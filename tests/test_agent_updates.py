@@ -1,5 +1,6 @@
 """The agent's update rule: penalty, entropy bonus, schedules, the non-finite guard and the flat step."""
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -109,6 +110,23 @@ def test_a_non_finite_state_restarts_both_networks_with_the_parameters_unchanged
             np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-7)
     assert np.all(np.isfinite(np.asarray(a)))
     assert all(float(jnp.abs(e).max()) == 0.0 for e in jax.tree.leaves((s2.e_actor, s2.e_critic)))
+
+
+def test_a_restore_restarts_the_networks_with_the_restored_parameters():
+    agent, s = make(AgentConfig(actor_lr=Schedule(1e-3), critic_lr=Schedule(1e-3), max_skips=2))
+    good = s.critic
+    huge = eqx.tree_at(lambda n: n.readout.weight, good, jnp.full_like(good.readout.weight, 3e38))  # finite, overflows z
+    s = s._replace(critic=huge)
+    x = jnp.ones(3)
+    step = jax.jit(agent.step)
+    s, _, m = step(s, x, 1.0, F, F, x)
+    assert bool(m[STEP_METRICS.index("skipped")]) and not bool(m[STEP_METRICS.index("restored")])
+    s, _, m = step(s, x, 1.0, F, F, x)  # second skip in a row: restore, and restart with the good critic
+    assert bool(m[STEP_METRICS.index("restored")])
+    np.testing.assert_array_equal(flat_params(s.critic), flat_params(good))
+    fresh, _ = agent.begin(s, x)
+    np.testing.assert_allclose(s.critic_rec.z, fresh.critic_rec.z, rtol=1e-6)
+    assert np.all(np.isfinite(np.asarray(s.critic_rec.z)))
 
 
 @pytest.mark.parametrize("cell", ["ctrnn", "lru", "lrcssm"])

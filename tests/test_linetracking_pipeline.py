@@ -75,7 +75,8 @@ def test_linetracking_demos_pretrain_evaluate_finetune_with_a_killed_run(tmp_pat
         crashed = read_run_log(run / "log.mcap")  # no footer: the killed process never closed it
     assert len(crashed.poses) >= 400 * len(finished) - 200  # all but the open chunk survived
 
-    subprocess.run(cmd, env=env, check=True, capture_output=True)
+    resumed = subprocess.run(cmd, env=env, capture_output=True, text=True)
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
     laps = [json.loads(line) for line in laps_file.read_text().splitlines()]
     assert [lap["lap"] for lap in laps] == [0, 1, 2] and laps[: len(finished)] == finished
     assert all(lap["steps"] == 400 and np.isfinite(lap["return"]) for lap in laps)

@@ -148,3 +148,18 @@ def test_checkpoints_refuse_non_finite_weights(tmp_path):
     (tmp_path / "corrupt.eqx").write_bytes(b"garbage")
     with pytest.raises(CheckpointError, match="corrupt.eqx"):
         load_model(tmp_path / "corrupt.eqx")
+
+
+def test_a_lap_is_committed_by_the_state_file_whatever_laps_jsonl_shows(tmp_path):
+    from rtrrl.flat import Buffers
+    from rtrrl.train.finetune import LapCheckpoints
+
+    store = LapCheckpoints(tmp_path)
+    buffers = Buffers(np.ones(4, np.float32), np.zeros(2, np.uint32))
+    store.save([{"lap": 0, "return": 1.0}], {"lap_000": np.zeros((3, 4))}, buffers, env_steps=40)
+    store.laps_file.write_text("")  # killed after the state was written, before laps.jsonl
+    summaries, traces, loaded, steps = store.load()
+    assert summaries == [{"lap": 0, "return": 1.0}] and list(traces) == ["lap_000"] and steps == 40
+    np.testing.assert_array_equal(loaded.real, buffers.real)
+    store.laps_file.write_text('{"lap": 0, "return": 1.0}\n{"lap": 1, "return": 2.0}\n')  # a lap not committed
+    assert store.load()[0] == [{"lap": 0, "return": 1.0}]

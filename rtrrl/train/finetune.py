@@ -5,7 +5,8 @@ model (actor + optional frozen encoder) and the agent configuration. The run fol
 
     laps.jsonl   one JSON summary per finished lap (return, standard return, TD-error/entropy statistics, …)
     laps.npz     per-lap traces (e.g. the car's x, y, on-road flag), key "lap_NNN"
-    state.npz    the agent's flat buffers after the last finished lap, with the lap count and env step count
+    state.npz    the agent's flat buffers after the last finished lap, with the lap count, env step count and
+                 the lap summaries: the commit point of a lap (laps.jsonl is written after it)
     actor.eqx    the fine-tuned model, in the pretraining checkpoint format (evaluate it like any other)
 
 A run that is killed continues from the last finished lap: nothing finished is lost, the unfinished lap
@@ -62,23 +63,30 @@ class LapCheckpoints:
         with np.load(self.state_file) as data:
             laps, env_steps = int(data["laps"]), int(data["env_steps"])
             buffers = Buffers(jnp.asarray(data["real"]), jnp.asarray(data["bits"]))
-        lines = self.laps_file.read_text().splitlines() if self.laps_file.exists() else []
-        summaries = [json.loads(line) for line in lines[:laps]]
+            committed = json.loads(str(data["summaries"])) if "summaries" in data.files else None
+        if committed is None:  # a run folder from before the summaries were committed with the state
+            lines = self.laps_file.read_text().splitlines() if self.laps_file.exists() else []
+            committed = [json.loads(line) for line in lines[:laps]]
         traces = {}
         if self.traces_file.exists():
             with np.load(self.traces_file) as data:
                 traces = {k: data[k] for k in data.files if int(k.split("_")[1]) < laps}
-        if len(summaries) != laps:
-            raise RuntimeError(f"{self.laps_file}: {len(summaries)} laps logged but {self.state_file} holds {laps}")
-        return summaries, traces, buffers, env_steps
+        if len(committed) != laps:
+            raise RuntimeError(f"{self.laps_file}: {len(committed)} laps logged but {self.state_file} holds {laps}")
+        return committed, traces, buffers, env_steps
 
     def save(self, summaries: list[dict], traces: dict, buffers: Buffers, env_steps: int):
         real, bits = (np.asarray(b) for b in buffers)
         if not np.all(np.isfinite(real)):
             raise FloatingPointError(f"refusing to checkpoint a non-finite agent state to {self.state_file}")
-        self.laps_file.write_text("".join(json.dumps(s) + "\n" for s in summaries))
+        # state.npz is the commit point (it carries the summaries too); laps.jsonl follows it, so a process
+        # killed between the writes never shows a lap there that a resumed run would do again
         _atomic_savez(self.traces_file, **traces)
-        _atomic_savez(self.state_file, real=real, bits=bits, laps=len(summaries), env_steps=env_steps)
+        _atomic_savez(self.state_file, real=real, bits=bits, laps=len(summaries), env_steps=env_steps,
+                      summaries=json.dumps(summaries))
+        tmp = self.laps_file.with_name(self.laps_file.name + ".tmp")
+        tmp.write_text("".join(json.dumps(s) + "\n" for s in summaries))
+        tmp.replace(self.laps_file)
 
 
 def finetune(

@@ -5,6 +5,7 @@
 Per seed: record 30 episodes of the timid swinger (rtrrl/envs/pendulum.py), clone it into a recurrent policy
 (BC, 60 epochs), fine-tune that policy online with RTRRL (rewards × 0.1; the critic learns alone for the
 first --delay-steps), and print the mean mode-action return on 20 fixed reset seeds before and after.
+The RTRRL defaults here are the study's (Adam on both networks, always; γ 0.98, λ 0.9, α_A 1e-4, α_C 1e-3).
 """
 
 from __future__ import annotations

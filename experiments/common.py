@@ -21,7 +21,8 @@ def add_agent_arguments(parser: argparse.ArgumentParser):
     g.add_argument("--actor-lr", type=float, default=1e-6)
     g.add_argument("--critic-lr", type=float, default=1e-5)
     g.add_argument("--warmup-steps", type=int, default=0, help="linear actor-lr warmup from 0")
-    g.add_argument("--delay-steps", type=int, default=0, help="actor lr 0 for the first N steps (the critic learns first)")
+    g.add_argument("--delay-steps", type=int, default=0,
+                   help="actor lr 0 for the first N steps (the critic learns first)")
     g.add_argument("--decay", choices=["constant", "linear", "cosine", "exponential"], default="constant")
     g.add_argument("--decay-steps", type=int, default=10_000)
     g.add_argument("--entropy", type=float, default=0.0)
@@ -31,7 +32,8 @@ def add_agent_arguments(parser: argparse.ArgumentParser):
                    help="Adam (or, with --no-critic-adam, SGD) for the critic only; default: as --adam")
     g.add_argument("--clip-norm", type=float, default=None)
     g.add_argument("--feedback", choices=["random", "readout"], default="random",
-                   help="CT-RNN (RFLO): output error through a fixed random B (feedback alignment) or the readout's Wᵀ")
+                   help="CT-RNN (RFLO): the output error through a fixed random B (feedback alignment) "
+                        "or the readout's Wᵀ")
 
 
 def agent_config(args) -> AgentConfig:

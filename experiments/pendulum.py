@@ -3,61 +3,48 @@
     python experiments/pendulum.py --cell lru --seeds 0 1 2 3
 
 Per seed: record 30 episodes of the timid swinger (rtrrl/envs/pendulum.py), clone it into a recurrent policy
-(BC, 60 epochs), fine-tune that policy online with RTRRL (rewards × 0.1; the critic learns alone for the
-first --delay-steps), and print the mean mode-action return on 20 fixed reset seeds before and after.
-The RTRRL defaults here are the study's (Adam on both networks, always; γ 0.98, λ 0.9, α_A 1e-4, α_C 1e-3).
+(BC, 60 epochs), fine-tune that policy online with RTRRL (rewards × 0.1), and print the mean mode-action
+return on 20 fixed reset seeds before and after (rtrrl/train/pendulum.py). The RTRRL defaults here are the
+study's recipe (`study_agent_config`): Adam on both networks, γ 0.98, λ 0.9, α_C 1e-3, α_A 0 for the first
+--delay-steps, then decaying linearly from 1e-4 to 1e-5 by the last step.
 """
 
 from __future__ import annotations
 
 import argparse
 
-import gymnasium as gym
-import jax
-import numpy as np
 from common import add_agent_arguments, agent_config
 
-from rtrrl.agent import Agent
-from rtrrl.envs.pendulum import TimidSwinger, demonstrations, masked_pendulum
-from rtrrl.train.bc import BCConfig, BCModel, train_bc
-from rtrrl.train.evaluate import evaluate
-from rtrrl.train.online import run_online
-
-EVAL_SEEDS = range(20)
+from rtrrl.cells import CELLS
+from rtrrl.train.pendulum import PendulumStudy, clone_and_fine_tune, study_agent_config
 
 
-def clone_and_fine_tune(args, seed: int) -> tuple[float, float, int]:
-    """(mean eval return of the clone, of the fine-tuned policy, skipped updates)."""
-    env = masked_pendulum()
-    demos = demonstrations(env, TimidSwinger(seed=seed), seeds=range(1000, 1030))
-    agent = Agent.create(2, env.action_space.low, env.action_space.high, cell=args.cell, hidden_size=args.hidden,
-                         config=agent_config(args))
-    key = jax.random.PRNGKey(seed)
-    model, _ = train_bc(BCModel(agent.new_actor(key)), agent.policy, demos,
-                        BCConfig(epochs=60, batch_size=8, seq_len=50), key=key)
-    mean_return = lambda actor: float(np.mean([r["return"] for r in evaluate(env, actor, agent.policy, EVAL_SEEDS)]))
-    before = mean_return(model.actor)
-    state = agent.init(jax.random.PRNGKey(seed + 1), actor=model.actor)
-    compiled = agent.compile(state)
-    scaled = gym.wrappers.TransformReward(masked_pendulum(), lambda r: 0.1 * r)  # TD errors of order 1
-    buffers, logs = run_online(scaled, compiled, compiled.pack(state), steps=args.steps, seed=400 + seed)
-    skipped = int(round(sum(log["mean_skipped"] * log["steps"] for log in logs)))
-    return before, mean_return(compiled.unpack(buffers).actor), skipped
-
-
-def main(argv=None):
+def parse_args(argv=None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--cell", choices=["ctrnn", "lru", "lrcssm"], default="lru")
+    parser.add_argument("--cell", choices=sorted(CELLS), default="lru")
     parser.add_argument("--hidden", type=int, default=32)
     parser.add_argument("--seeds", type=int, nargs="+", default=[0])
     parser.add_argument("--steps", type=int, default=40_000, help="fine-tuning steps (200 per episode)")
     add_agent_arguments(parser)
-    parser.set_defaults(gamma=0.98, lam=0.9, actor_lr=1e-4, critic_lr=1e-3, penalty=0.0, adam=True, delay_steps=10_000)
+    recipe = study_agent_config()
+    parser.set_defaults(
+        gamma=recipe.gamma, lam=recipe.lambda_actor, actor_lr=recipe.actor_lr.lr, critic_lr=recipe.critic_lr.lr,
+        penalty=recipe.penalty, adam=recipe.adam, delay_steps=recipe.actor_lr.delay_steps,
+        decay=recipe.actor_lr.decay, decay_steps=None,
+    )
     args = parser.parse_args(argv)
+    if args.decay_steps is None:  # the decay ends at the last step
+        args.decay_steps = max(args.steps - args.delay_steps, 1)
+    return args
+
+
+def main(argv=None):
+    args = parse_args(argv)
+    study = PendulumStudy(cell=args.cell, hidden=args.hidden, steps=args.steps)
     for seed in args.seeds:
-        before, after, skipped = clone_and_fine_tune(args, seed)
-        print(f"{args.cell} seed {seed}: cloned {before:.0f} -> fine-tuned {after:.0f} ({after - before:+.0f}), "
-              f"{skipped} skipped updates", flush=True)
+        result = clone_and_fine_tune(study, agent_config(args), seed)
+        print(f"{args.cell} seed {seed}: cloned {result.cloned:.0f} -> fine-tuned {result.fine_tuned:.0f} "
+              f"({result.gain:+.0f}), {result.skipped} skipped updates", flush=True)
 
 
 if __name__ == "__main__":

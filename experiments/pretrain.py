@@ -51,12 +51,16 @@ def main(argv=None):
     parser.add_argument("--batch-size", type=int, default=2)
     parser.add_argument("--rec-weight", type=float, default=1.0, help="η_rec, weight of the reconstruction loss")
     parser.add_argument("--val-fraction", type=float, default=0.1)
+    parser.add_argument("--action-margin", type=float, default=1e-3,
+                        help="demonstrated actions are clipped this far inside the (−1, 1)-scaled box before the "
+                             "likelihood; small margins let actions on the boundary (pedals at 0) dominate the fit")
     args = parser.parse_args(argv)
 
     episodes = TASKS[args.task].load_demos(args.demos)
     spec = model_spec(args, episodes[0][0].shape[1:])
     config = BCConfig(epochs=args.epochs, lr=args.lr, seq_len=args.seq_len, batch_size=args.batch_size,
-                      val_fraction=args.val_fraction, rec_weight=args.rec_weight)
+                      val_fraction=args.val_fraction, rec_weight=args.rec_weight,
+                      action_margin=args.action_margin)
     key_model, key_train = jax.random.split(jax.random.PRNGKey(args.seed))
     bar = tqdm(total=config.epochs, desc=f"pretrain {args.cell} seed {args.seed}", unit="epoch")
 

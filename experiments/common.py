@@ -12,6 +12,7 @@ from rtrrl.envs.carracing import make_carracing
 from rtrrl.envs.line_tracking import LAYOUTS, LineTrackingConfig, SunConfig, make_linetracking
 from rtrrl.logs.writer import McapRecorder
 from rtrrl.tasks import TASKS
+from rtrrl.train.ppo import PPOConfig
 
 
 def add_agent_arguments(parser: argparse.ArgumentParser):
@@ -34,6 +35,23 @@ def add_agent_arguments(parser: argparse.ArgumentParser):
     g.add_argument("--feedback", choices=["random", "readout"], default="random",
                    help="CT-RNN (RFLO): the output error through a fixed random B (feedback alignment) "
                         "or the readout's Wᵀ")
+
+
+def add_ppo_arguments(parser: argparse.ArgumentParser):
+    g = parser.add_argument_group("PPO baseline (--algo ppo; γ, λ (GAE), learning rates, entropy, penalty: above)")
+    g.add_argument("--clip", type=float, default=0.2, help="ε of the clipped probability ratio")
+    g.add_argument("--ppo-epochs", type=int, default=4, help="passes over each lap's rollout")
+    g.add_argument("--chunk", type=int, default=32, help="truncated-BPTT length (steps)")
+    g.add_argument("--minibatch", type=int, default=8, help="chunks per gradient step")
+    g.add_argument("--max-grad-norm", type=float, default=0.5)
+
+
+def ppo_config(args) -> PPOConfig:
+    return PPOConfig(
+        gamma=args.gamma, gae_lambda=args.lam, clip=args.clip, actor_lr=args.actor_lr, critic_lr=args.critic_lr,
+        epochs=args.ppo_epochs, chunk=args.chunk, minibatch=args.minibatch, entropy=args.entropy,
+        penalty=args.penalty, max_grad_norm=args.max_grad_norm,
+    )
 
 
 def agent_config(args) -> AgentConfig:

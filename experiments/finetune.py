@@ -1,6 +1,8 @@
-"""RTRRL fine-tuning of a pretrained policy, lap by lap (resumable), on CarRacing or LineTracking.
+"""Fine-tuning of a pretrained policy, lap by lap (resumable), on CarRacing or LineTracking: RTRRL, or the PPO
+baseline with --algo ppo (the RTRRL group's γ, λ, learning rates, entropy and penalty apply to both).
 
     python experiments/finetune.py --checkpoint checkpoints/pretrain/lru_0.eqx --out runs/finetune/lru_0 --laps 10
+    python experiments/finetune.py ... --algo ppo --ppo-epochs 4 --chunk 32      # recurrent PPO baseline
     python experiments/finetune.py ... --shift-delta 0.2 --shift-after 10000     # distribution shift
     python experiments/finetune.py --task linetracking --checkpoint checkpoints/linetracking/pretrain/lrcssm_0.eqx \\
         --out runs/linetracking/finetune/lrcssm_0 --laps 10 [--shift-delta 0.1 --shift-after 10000 --sun]
@@ -15,7 +17,7 @@ import argparse
 import json
 from pathlib import Path
 
-from common import add_agent_arguments, add_task_arguments, agent_config, make_env, write_json
+from common import add_agent_arguments, add_ppo_arguments, add_task_arguments, agent_config, make_env, ppo_config, write_json
 
 from rtrrl.checkpoint import load_model
 from rtrrl.envs.carracing import FINETUNE_SEED
@@ -23,6 +25,7 @@ from rtrrl.envs.wrappers import SteeringShift
 from rtrrl.runtime import pin_to_one_core
 from rtrrl.tasks import TASKS
 from rtrrl.train.finetune import LapCheckpoints, find_wrapper, finetune
+from rtrrl.train.ppo import ppo_finetune
 
 
 def log_path(out: Path) -> Path:
@@ -40,22 +43,24 @@ def main(argv=None):
     parser.add_argument("--track-seed", type=int, default=FINETUNE_SEED, help="CarRacing track of every lap")
     parser.add_argument("--summary", type=Path, help="JSON file for the lap summaries (DVC metrics)")
     parser.add_argument("--all-cores", action="store_true", help="do not pin the process to one core")
+    parser.add_argument("--algo", choices=["rtrrl", "ppo"], default="rtrrl", help="the fine-tuning algorithm")
     add_task_arguments(parser, shift=True)
     add_agent_arguments(parser)
+    add_ppo_arguments(parser)
     args = parser.parse_args(argv)
     if not args.all_cores:
         pin_to_one_core()
 
     task = TASKS[args.task]
     spec, model, _ = load_model(args.checkpoint)
-    config = agent_config(args)
+    config, run_laps = (ppo_config(args), ppo_finetune) if args.algo == "ppo" else (agent_config(args), finetune)
     line = args.task == "linetracking"
     log = log_path(args.out) if line else None
-    run = {"stage": "finetune", "cell": spec.cell, "seed": args.seed, "checkpoint": str(args.checkpoint),
+    run = {"stage": "finetune" if args.algo == "rtrrl" else "ppo", "cell": spec.cell, "seed": args.seed, "checkpoint": str(args.checkpoint),
            "params": json.dumps(vars(args), default=str)}
     env = make_env(args, log=log, run=run)
     try:
-        laps = finetune(
+        laps = run_laps(
             env, spec, model, config, args.out, laps=args.laps, seed=args.seed,
             track_seed=None if line else args.track_seed, summed_info=task.summed_info, record=task.record,
             step_counter=lambda e: find_wrapper(e, SteeringShift),

@@ -54,13 +54,15 @@ def main(argv=None):
     parser.add_argument("--action-margin", type=float, default=1e-3,
                         help="demonstrated actions are clipped this far inside the (−1, 1)-scaled box before the "
                              "likelihood; small margins let actions on the boundary (pedals at 0) dominate the fit")
+    parser.add_argument("--keep-best", action=argparse.BooleanOptionalAction, default=False,
+                        help="keep the epoch with the lowest validation loss instead of the last")
     args = parser.parse_args(argv)
 
     episodes = TASKS[args.task].load_demos(args.demos)
     spec = model_spec(args, episodes[0][0].shape[1:])
     config = BCConfig(epochs=args.epochs, lr=args.lr, seq_len=args.seq_len, batch_size=args.batch_size,
                       val_fraction=args.val_fraction, rec_weight=args.rec_weight,
-                      action_margin=args.action_margin)
+                      action_margin=args.action_margin, keep_best=args.keep_best)
     key_model, key_train = jax.random.split(jax.random.PRNGKey(args.seed))
     bar = tqdm(total=config.epochs, desc=f"pretrain {args.cell} seed {args.seed}", unit="epoch")
 
@@ -77,7 +79,8 @@ def main(argv=None):
     if args.history:
         args.history.parent.mkdir(parents=True, exist_ok=True)
         args.history.write_text(json.dumps(history, indent=1))
-    print(f"wrote {args.out} (final val loss {history[-1].get('val_loss', float('nan')):.4f})")
+    kept = next((row for row in history if row.get("best")), history[-1])
+    print(f"wrote {args.out} (epoch {kept['epoch']}, val loss {kept.get('val_loss', float('nan')):.4f})")
 
 
 if __name__ == "__main__":

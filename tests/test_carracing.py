@@ -12,9 +12,11 @@ import pytest
 from rtrrl.agent import AgentConfig
 from rtrrl.checkpoint import CheckpointError, load_model, save_model
 from rtrrl.data.carracing_demos import DemoFormatError, load_episode
-from rtrrl.envs.carracing import CentrelinePenalty, SteeringShift, make_carracing, trajectory_point
+from rtrrl.envs.carracing import FINETUNE_SEED, CentrelinePenalty, SteeringShift, make_carracing, trajectory_point
 from rtrrl.optim import Schedule
+from rtrrl.tasks import TASKS
 from rtrrl.train.finetune import finetune
+from rtrrl.train.ppo import PPOConfig, ppo_finetune
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
 import demos as demos_cmd  # noqa: E402
@@ -133,6 +135,25 @@ def test_pipeline_demos_pretrain_evaluate_finetune_resume(tmp_path):
     assert sorted(np.load(run / "laps.npz").files) == ["lap_000", "lap_001", "lap_002"]
     tuned_spec, tuned, tuned_meta = load_model(run / "actor.eqx", expect={"cell": "lru"})
     assert tuned_meta["laps"] == 3
+
+    # the PPO baseline, killed in lap 2 and resumed, ends exactly where an uninterrupted run ends
+    ppo_argv = ["--algo", "ppo", "--checkpoint", str(ckpt), "--laps", "3", "--lap-steps", "25", "--actor-lr", "1e-3",
+                "--critic-lr", "1e-3", "--chunk", "8", "--all-cores"]
+    finetune_cmd.main(ppo_argv + ["--out", str(tmp_path / "ppo_straight")])
+    steps[0] = 0
+    with pytest.raises(KeyboardInterrupt):
+        ppo_finetune(make_carracing(max_episode_steps=25), spec, model, PPOConfig(actor_lr=1e-3, critic_lr=1e-3, chunk=8),
+                     tmp_path / "ppo", laps=3, track_seed=FINETUNE_SEED, summed_info=TASKS["carracing"].summed_info,
+                     record=dies_in_lap_two, progress=False)
+    finetune_cmd.main(ppo_argv + ["--out", str(tmp_path / "ppo")])
+    untimed = lambda folder: [{k: v for k, v in json.loads(line).items() if not k.endswith("_seconds")}
+                              for line in (folder / "laps.jsonl").read_text().splitlines()]
+    straight, resumed = untimed(tmp_path / "ppo_straight"), untimed(tmp_path / "ppo")
+    assert [lap["lap"] for lap in resumed] == [0, 1, 2] and resumed == straight
+    assert all(np.isfinite(lap["mean_value_loss"]) and lap["skipped_updates"] == 0 for lap in resumed)
+    leaves = lambda folder: jax.tree.leaves(load_model(folder / "actor.eqx")[1].actor)
+    assert all(np.array_equal(a, b) for a, b in zip(leaves(tmp_path / "ppo_straight"), leaves(tmp_path / "ppo")))
+    assert not all(np.array_equal(a, b) for a, b in zip(leaves(tmp_path / "ppo"), jax.tree.leaves(model.actor)))
 
 
 def test_checkpoints_refuse_non_finite_weights(tmp_path):

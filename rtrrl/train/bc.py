@@ -31,6 +31,7 @@ class BCConfig:
     val_fraction: float = 0.1
     rec_weight: float = 1.0  # η_rec (used when the model has a decoder)
     action_margin: float = 1e-3  # demonstrated actions are clipped this far inside the box
+    keep_best: bool = False  # return the model of the epoch with the lowest validation loss, not the last
 
     def __post_init__(self):
         if self.epochs < 1 or self.seq_len < 1 or self.batch_size < 1:
@@ -116,7 +117,11 @@ def train_bc(
     key: jax.Array,
     on_epoch: Callable[[int, dict], None] | None = None,
 ) -> tuple[BCModel, list[dict]]:
-    """Fit `model` to demonstrations [(obs (T, ...), actions (T, A)), ...]; returns (model, per-epoch history)."""
+    """Fit `model` to demonstrations [(obs (T, ...), actions (T, A)), ...]; returns (model, per-epoch history).
+
+    With `config.keep_best` (and a validation split) the returned model is the one after the epoch with the
+    lowest validation loss; that epoch's history row has "best": True.
+    """
     episodes = [(np.asarray(o), actions_to_u(policy, a, config.action_margin)) for o, a in episodes]
     (obs_tr, u_tr), val = windows(episodes, config.seq_len, config.val_fraction)
     if len(obs_tr) == 0:
@@ -136,7 +141,7 @@ def train_bc(
         return eqx.tree_at(lambda mm: mm.actor, m, m.actor.project()), opt_state, loss, parts
 
     evaluate = eqx.filter_jit(batch_loss)
-    history = []
+    history, best = [], None
     for epoch in range(config.epochs):
         key, k = jax.random.split(key)
         order = np.asarray(jax.random.permutation(k, len(obs_tr)))
@@ -152,6 +157,11 @@ def train_bc(
         if not np.isfinite(row["train_loss"]):
             raise FloatingPointError(f"behaviour cloning diverged at epoch {epoch} (train loss {row['train_loss']})")
         history.append(row)
+        if config.keep_best and val is not None and (best is None or row["val_loss"] < history[best[0]]["val_loss"]):
+            best = (epoch, model)
         if on_epoch is not None:
             on_epoch(epoch, row)
-    return model, history
+    if best is None:
+        return model, history
+    history[best[0]]["best"] = True
+    return best[1], history

@@ -89,6 +89,50 @@ class LapCheckpoints:
         tmp.replace(self.laps_file)
 
 
+class LapRun:
+    """The bookkeeping of a lap-by-lap run, whatever learns in it: resume from the run folder, restore the
+    environment's step counter, and after each lap record the summary and trace, checkpoint, update the bar.
+    """
+
+    def __init__(self, folder: Path, laps: int, *, env=None, step_counter=None, desc: str = "fine-tune",
+                 on_lap: Callable[[dict], None] | None = None, progress: bool = True):
+        self.store = LapCheckpoints(folder)
+        self.summaries, self.traces, self.buffers, self.env_steps = self.store.load()
+        counter = step_counter(env) if step_counter else None
+        if counter is not None:
+            counter.total_steps = self.env_steps
+        self.laps, self.on_lap = laps, on_lap
+        self.bar = tqdm(total=laps, initial=len(self.summaries), desc=desc, unit="lap", disable=not progress)
+
+    @property
+    def remaining(self) -> int:
+        return self.laps - len(self.summaries)
+
+    def lap_done(self, summary: dict, trace: list, buffers: Buffers):
+        lap = len(self.summaries)
+        self.env_steps += summary["steps"]
+        self.summaries.append({"lap": lap, **summary})
+        if trace:
+            self.traces[f"lap_{lap:03d}"] = np.asarray(trace, np.float32)
+        self.store.save(self.summaries, self.traces, buffers, self.env_steps)
+        self.bar.update(1)
+        self.bar.set_postfix(lap=lap, ret=f"{summary['return']:.1f}")
+        if self.on_lap is not None:
+            self.on_lap(self.summaries[-1])
+
+    def finish(self, spec: ModelSpec, model: BCModel, actor, meta: dict) -> list[dict]:
+        """Close the bar and write OUT/actor.eqx (the model with the fine-tuned actor)."""
+        self.bar.close()
+        tuned = eqx.tree_at(lambda m: m.actor, model, actor)
+        save_model(self.store.folder / "actor.eqx", spec, tuned, {"laps": len(self.summaries), **meta})
+        return self.summaries
+
+
+def frozen_encoder(model: BCModel):
+    """The model's observation → network input map, as a closure (not a bound-method PyTree)."""
+    return lambda obs: model.encode(obs)
+
+
 def finetune(
     env: gym.Env,
     spec: ModelSpec,
@@ -112,38 +156,14 @@ def finetune(
     """
     agent = Agent(spec.policy, config, spec.input_size, spec.cell, spec.hidden, tuple(sorted(spec.cell_options.items())))
     state = agent.init(jax.random.PRNGKey(seed), actor=model.actor)
-    encode = (lambda obs: model.encode(obs)) if model.encoder is not None else None  # a closure, not a bound-method PyTree
-    compiled: CompiledAgent = agent.compile(state, encode=encode)
-    store = LapCheckpoints(folder)
-    summaries, traces, buffers, env_steps = store.load()
-    if buffers is None:
-        buffers = compiled.pack(state)
-    counter = step_counter(env) if step_counter else None
-    if counter is not None:
-        counter.total_steps = env_steps
-    total_steps = [env_steps]
-    bar = tqdm(total=laps, initial=len(summaries), desc=f"fine-tune {spec.cell}", unit="lap", disable=not progress)
-
-    def lap_done(index, summary, trace, buffers_now):
-        lap = len(summaries)
-        total_steps[0] += summary["steps"]
-        summaries.append({"lap": lap, **summary})
-        if trace:
-            traces[f"lap_{lap:03d}"] = np.asarray(trace, np.float32)
-        store.save(summaries, traces, buffers_now, total_steps[0])
-        bar.update(1)
-        bar.set_postfix(lap=lap, ret=f"{summary['return']:.1f}")
-        if on_lap is not None:
-            on_lap(summaries[-1])
-
-    remaining = laps - len(summaries)
-    if remaining > 0:
+    compiled: CompiledAgent = agent.compile(state, encode=frozen_encoder(model))
+    run = LapRun(folder, laps, env=env, step_counter=step_counter, desc=f"fine-tune {spec.cell}", on_lap=on_lap,
+                 progress=progress)
+    buffers = run.buffers if run.buffers is not None else compiled.pack(state)
+    if run.remaining > 0:
         buffers, _ = run_online(
-            env, compiled, buffers, episodes=remaining, seed=seed, reset_seed=track_seed,
-            summed_info=summed_info, record=record, on_episode=lap_done,
+            env, compiled, buffers, episodes=run.remaining, seed=seed, reset_seed=track_seed,
+            summed_info=summed_info, record=record,
+            on_episode=lambda index, summary, trace, buffers_now: run.lap_done(summary, trace, buffers_now),
         )
-    bar.close()
-    final = compiled.unpack(buffers)
-    tuned = eqx.tree_at(lambda m: m.actor, model, final.actor)
-    save_model(store.folder / "actor.eqx", spec, tuned, {"stage": "finetune", "laps": len(summaries), "seed": seed})
-    return summaries
+    return run.finish(spec, model, compiled.unpack(buffers).actor, {"stage": "finetune", "seed": seed})

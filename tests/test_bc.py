@@ -1,0 +1,51 @@
+"""Behaviour cloning: the kept epoch and the treatment of actions on the box boundary."""
+
+from dataclasses import replace
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from rtrrl.networks import RecurrentNet
+from rtrrl.policy import TanhGaussian
+from rtrrl.train.bc import BCConfig, BCModel, actions_to_u, train_bc, window_loss, windows
+
+POLICY = TanhGaussian((-1.0,), (1.0,))
+
+
+def noisy_demos(seed=0, episodes=4, length=64):
+    """Random inputs whose action is a noisy function of them: a small model overfits it quickly."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(episodes):
+        obs = rng.normal(size=(length, 3)).astype(np.float32)
+        out.append((obs, np.clip(np.tanh(obs[:, :1]) + 0.3 * rng.normal(size=(length, 1)), -0.99, 0.99)))
+    return out
+
+
+def val_loss(model, demos, config):
+    episodes = [(o, actions_to_u(POLICY, a, config.action_margin)) for o, a in demos]
+    _, (obs, u) = windows(episodes, config.seq_len, config.val_fraction)
+    losses = [window_loss(model, POLICY, jnp.asarray(o), jnp.asarray(a), 0.0)[0] for o, a in zip(obs, u)]
+    return float(np.mean(losses))
+
+
+def test_keep_best_returns_the_epoch_with_the_lowest_validation_loss():
+    demos = noisy_demos()
+    actor = RecurrentNet.build("lru", 3, 32, 2, key=jax.random.PRNGKey(0), readout_scale=0.1)
+    config = BCConfig(epochs=25, lr=3e-2, seq_len=16, batch_size=2, val_fraction=0.25)
+    last, history = train_bc(BCModel(actor), POLICY, demos, config, key=jax.random.PRNGKey(1))
+    best, history_best = train_bc(BCModel(actor), POLICY, demos, replace(config, keep_best=True), key=jax.random.PRNGKey(1))
+    losses = [row["val_loss"] for row in history]
+    assert [row["val_loss"] for row in history_best] == losses  # the same run, only the kept model differs
+    best_epoch = int(np.argmin(losses))
+    assert best_epoch < len(losses) - 1, "the setup must overfit for this test to mean anything"
+    assert [row.get("best", False) for row in history_best] == [e == best_epoch for e in range(len(losses))]
+    np.testing.assert_allclose(val_loss(best, demos, config), losses[best_epoch], rtol=1e-5)
+    np.testing.assert_allclose(val_loss(last, demos, config), losses[-1], rtol=1e-5)
+
+
+def test_boundary_actions_sit_margin_inside_the_box():
+    policy = TanhGaussian((-1.0, 0.0), (1.0, 1.0))
+    u = actions_to_u(policy, np.array([[1.0, 0.0], [0.0, 0.5]]), margin=0.05)
+    np.testing.assert_allclose(u, [[np.arctanh(0.95), np.arctanh(-0.95)], [0.0, 0.0]], atol=1e-6)

@@ -1,4 +1,5 @@
-# CarRacing pipeline: demos -> pretrain (cell x seed) -> evaluate -> fine-tune -> evaluate -> shift -> report;
+# CarRacing pipeline: demos -> pretrain (cell x seed) -> evaluate -> fine-tune -> evaluate -> shift, PPO baseline
+# -> evaluate -> report;
 # LineTracking (lt_*): the same stages on the simulated RoboRacer, plus the steering + sun shift.
 # Profiles: python experiments/profile.py smoke|paper, then dvc repro.
 stages:
@@ -81,6 +82,36 @@ stages:
       - runs/shift/${item.cell}_${item.seed}
     metrics:
       - metrics/shift/${item.cell}_${item.seed}.json:
+          cache: false
+
+  ppo:
+    matrix:
+      cell: ${cells}
+      seed: ${seeds}
+    cmd: python experiments/stage.py ppo --cell ${item.cell} --seed ${item.seed}
+    deps:
+      - checkpoints/pretrain/${item.cell}_${item.seed}.eqx
+      - experiments/finetune.py
+    params: [env, finetune, ppo]
+    outs:
+      - runs/ppo/${item.cell}_${item.seed}
+    metrics:
+      - metrics/ppo/${item.cell}_${item.seed}.json:
+          cache: false
+
+  evaluate_ppo:
+    matrix:
+      cell: ${cells}
+      seed: ${seeds}
+    cmd: python experiments/stage.py evaluate --model ppo --cell ${item.cell} --seed ${item.seed}
+    deps:
+      - runs/ppo/${item.cell}_${item.seed}
+      - experiments/evaluate.py
+    params: [env]
+    outs:
+      - runs/eval_ppo/${item.cell}_${item.seed}.npz
+    metrics:
+      - metrics/eval_ppo/${item.cell}_${item.seed}.json:
           cache: false
 
   lt_demos:

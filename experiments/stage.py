@@ -6,6 +6,8 @@
     python experiments/stage.py finetune --cell lru --seed 0
     python experiments/stage.py evaluate --model finetuned --cell lru --seed 0
     python experiments/stage.py shift --cell lru --seed 0
+    python experiments/stage.py ppo --cell lru --seed 0                 # the PPO baseline (CarRacing)
+    python experiments/stage.py evaluate --model ppo --cell lru --seed 0
     python experiments/stage.py --task linetracking demos | pretrain | evaluate | finetune | shift | shift_sun ...
 
 params.yaml is validated first (an unknown key, a wrong type or an out-of-range value stops the stage with
@@ -53,7 +55,7 @@ PATHS = {
         "finetune_metrics": "metrics/linetracking/{stage}/{cell}_{seed}.json",
     },
 }
-STAGES = {"carracing": ["demos", "pretrain", "evaluate", "finetune", "shift"],
+STAGES = {"carracing": ["demos", "pretrain", "evaluate", "finetune", "shift", "ppo"],
           "linetracking": ["demos", "pretrain", "evaluate", "finetune", "shift", "shift_sun"]}
 
 
@@ -99,12 +101,16 @@ def finetune_argv(p, cell, seed, stage, task: str = "carracing") -> list[str]:
     ]
     if not line:
         argv += ["--track-seed", str(p.env.finetune_track)]
-    if stage != "finetune":
+    if stage in ("shift", "shift_sun"):
         delta, after = (p.linetracking.shift_rad, p.linetracking.shift_after_steps) if line else \
             (p.shift.delta, p.shift.after_steps)
         argv += ["--shift-delta", str(delta), "--shift-after", str(after)]
     if stage == "shift_sun":
         argv.append("--sun")
+    if stage == "ppo":
+        q = p.ppo
+        argv += ["--algo", "ppo", "--clip", str(q.clip), "--ppo-epochs", str(q.epochs), "--chunk", str(q.chunk),
+                 "--minibatch", str(q.minibatch), "--max-grad-norm", str(q.max_grad_norm)]
     return argv
 
 
@@ -120,8 +126,9 @@ def demos_argv(p, task: str) -> list[str]:
 
 
 def evaluate_argv(p, task: str, model: str, cell: str, seed: int) -> list[str]:
-    ckpt = path(task, "pretrain", cell=cell, seed=seed) if model == "pretrained" else \
-        path(task, "finetune", stage="finetune", cell=cell, seed=seed) / "actor.eqx"
+    stage = {"finetuned": "finetune", "ppo": "ppo"}.get(model)
+    ckpt = path(task, "pretrain", cell=cell, seed=seed) if stage is None else \
+        path(task, "finetune", stage=stage, cell=cell, seed=seed) / "actor.eqx"
     argv = ["--checkpoint", str(ckpt), "--out", str(path(task, "eval", model=model, cell=cell, seed=seed)),
             "--trajectories", str(path(task, "eval_traj", model=model, cell=cell, seed=seed)), *env_argv(p, task)]
     if task == "carracing":
@@ -167,7 +174,7 @@ def run_stage(args, p, group):
             run.log_metrics({k: float(v) for k, v in result.items() if k.startswith(("median", "total", "interventions"))})
             if task == "linetracking":
                 run.log_artifact(path(task, "eval_log", model=args.model, cell=cell, seed=seed), "mcap")
-    else:  # finetune, shift, shift_sun
+    else:  # finetune, shift, shift_sun, ppo
         folder = path(task, "finetune", stage=args.stage, cell=cell, seed=seed)
         with child_run(f"{prefix}{args.stage}", group, name, flat, tags) as run:
             finetune_cmd.main(finetune_argv(p, cell, seed, args.stage, task))
@@ -187,7 +194,8 @@ def main(argv=None):
     parser.add_argument("--task", choices=sorted(PATHS), default="carracing")
     parser.add_argument("--cell")
     parser.add_argument("--seed", type=int)
-    parser.add_argument("--model", choices=["pretrained", "finetuned"], default="pretrained")
+    parser.add_argument("--model", choices=["pretrained", "finetuned", "ppo"], default="pretrained",
+                        help="ppo: the PPO baseline's fine-tuned actor (CarRacing)")
     parser.add_argument("--params", type=Path, default=Path("params.yaml"))
     args = parser.parse_args(argv)
     if args.stage not in STAGES[args.task]:

@@ -271,7 +271,16 @@ def markdown(p, group: str, sections: dict) -> str:
               f"δ_s = {p.shift.delta} after N_s = {p.shift.after_steps} steps. Initial: last un-shifted lap; first after "
               "shift: first fully shifted lap; best: the best fully shifted lap; medians over seeds.", ""]
     lines += _shift_lines(cr["shift"], "steering")
-    lines += ["", "![shift laps](carracing/shift_laps.png)", ""]
+    lines += ["", "![shift laps](carracing/shift_laps.png)", "", "### PPO baseline", "",
+              f"Recurrent PPO on the same checkpoints, laps and evaluation tracks (clip {p.ppo.clip}, {p.ppo.epochs} "
+              f"epochs per lap, truncated BPTT over {p.ppo.chunk} steps; γ, λ, learning rates and penalty as RTRRL's). "
+              "Evaluation return over tracks × seeds:", "",
+              "| cell | RTRRL median | RTRRL mean ± std | PPO median | PPO mean ± std | tracks × seeds |", "|---|---|---|---|---|---|"]
+    for cell in p.cells:
+        r, q = cr["after"].get(cell) or [np.nan], cr["ppo"].get(cell) or [np.nan]
+        lines.append(f"| {cell} | {np.median(r):.1f} | {np.mean(r):.1f} ± {np.std(r):.1f} | {np.median(q):.1f} | "
+                     f"{np.mean(q):.1f} ± {np.std(q):.1f} | {len(cr['ppo'].get(cell, []))} |")
+    lines += ["", "![PPO laps](carracing/ppo_laps.png)", ""]
 
     q = p.linetracking
     lines += [
@@ -313,7 +322,8 @@ def task_figures(t: Outputs, out: Path, p) -> dict:
     section = {"outputs": t, "before": before, "after": after}
     if t.task == "carracing":
         figure_finetune(t, figures, "shift", f"Steering shift δ_s = {p.shift.delta}")
-        section["shift"] = shift_table(t)
+        figure_finetune(t, figures, "ppo", f"PPO fine-tuning ({t.title})")
+        section |= {"shift": shift_table(t), "ppo": eval_values(t, "ppo")}
     else:
         figure_finetune(t, figures, "finetune", "Interventions per lap", key="intervention", ylabel="interventions")
         figure_finetune(t, figures, "shift", f"Steering shift {p.linetracking.shift_rad} rad")

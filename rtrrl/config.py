@@ -93,6 +93,17 @@ class FinetuneConfig:
 
 
 @dataclass(frozen=True)
+class PPOParams:
+    """The PPO baseline's own settings; γ, λ (GAE), learning rates, entropy and penalty are `finetune`'s."""
+
+    clip: float = num(0.2, gt=0)
+    epochs: int = num(4, ge=1)
+    chunk: int = num(32, ge=1)  # truncated-BPTT length
+    minibatch: int = num(8, ge=1)  # chunks per gradient step
+    max_grad_norm: float = num(0.5, gt=0)
+
+
+@dataclass(frozen=True)
 class ShiftConfig:
     delta: float = num(0.2, ge=-2, le=2)
     after_steps: int = num(10_000, ge=0)
@@ -132,6 +143,7 @@ class Params:
     pretrain: PretrainConfig = field(default_factory=PretrainConfig)
     env: EnvConfig = field(default_factory=EnvConfig)
     finetune: FinetuneConfig = field(default_factory=FinetuneConfig)
+    ppo: PPOParams = field(default_factory=PPOParams)
     shift: ShiftConfig = field(default_factory=ShiftConfig)
     linetracking: LineTrackingParams = field(default_factory=LineTrackingParams)
 

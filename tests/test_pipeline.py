@@ -27,10 +27,12 @@ def test_smoke_pipeline_with_dvc_repro_in_a_clone(tmp_path):
 
     report = (clone / "reports/report.md").read_text()
     for figure in ["pretrain_val_loss", "eval_boxplot", "finetune_laps", "finetune_trajectories", "shift_laps",
-                   "autoencoder", "actions"]:
+                   "ppo_laps", "autoencoder", "actions"]:
         assert (clone / f"reports/carracing/{figure}.png").stat().st_size > 1000, figure
         assert f"carracing/{figure}.png" in report
     assert "| lru |" in report
+    ppo_rows = [line for line in report.splitlines() if line.startswith("| lru |") and "±" in line]
+    assert len(ppo_rows) == 1 and "nan" not in ppo_rows[0]  # the PPO-vs-RTRRL table has both numbers
     for figure in ["pretrain_val_loss", "eval_boxplot", "finetune_laps", "finetune_intervention",
                    "finetune_trajectories", "shift_laps", "shift_sun_laps", "autoencoder", "actions"]:
         assert (clone / f"reports/linetracking/{figure}.png").stat().st_size > 1000, figure
@@ -46,7 +48,7 @@ def test_smoke_pipeline_with_dvc_repro_in_a_clone(tmp_path):
     runs = client.search_runs([experiment.experiment_id], max_results=500)
     parents = {r.info.run_id: r.data.tags["rtrrl.stage"] for r in runs if r.data.tags.get("rtrrl.parent") == "true"}
     children = [r for r in runs if "mlflow.parentRunId" in r.data.tags]
-    for stage in ["pretrain", "evaluate_pretrained", "finetune", "evaluate_finetuned", "shift"]:
+    for stage in ["pretrain", "evaluate_pretrained", "finetune", "evaluate_finetuned", "shift", "ppo", "evaluate_ppo"]:
         mine = [r for r in children if parents.get(r.data.tags["mlflow.parentRunId"]) == stage]
         assert sorted((r.data.tags["cell"], r.data.tags["seed"]) for r in mine) == [
             ("ctrnn", "0"), ("lrcssm", "0"), ("lru", "0")], stage

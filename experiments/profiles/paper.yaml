@@ -38,6 +38,12 @@ finetune:         # the paper's RTRRL table
   critic_adam: null   # Adam for the critic only (true/false); null: as adam
   clip_norm: null
   feedback: random    # CT-RNN (RFLO) output error: random (feedback alignment) or readout (its Wᵀ)
+ppo:              # the PPO baseline on the same checkpoints, laps and evaluation; gamma, lam (GAE), learning
+  clip: 0.2       # rates, entropy and penalty are finetune's ("the same hyperparameters")
+  epochs: 4       # passes over each lap's rollout
+  chunk: 32       # truncated-BPTT length
+  minibatch: 8    # chunks per gradient step
+  max_grad_norm: 0.5
 shift:            # steering offset delta_s after N_s total steps
   delta: 0.2
   after_steps: 10000

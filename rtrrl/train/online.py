@@ -20,23 +20,25 @@ from rtrrl.flat import Buffers
 
 @dataclass
 class EpisodeLog:
-    """What one episode produced: returns (the env's and any shaped ones) and metric summaries."""
+    """What one episode produced: returns (the env's and any shaped ones) and, for RTRRL, metric summaries."""
 
     steps: int = 0
     ret: float = 0.0
     info_sums: dict = field(default_factory=dict)
-    metric_sums: np.ndarray = field(default_factory=lambda: np.zeros(len(STEP_METRICS)))
+    metric_sums: np.ndarray | None = None
     td_abs_sum: float = 0.0
     agent_seconds: float = 0.0
     env_seconds: float = 0.0
     trace: list = field(default_factory=list)
     finished: bool | None = None
 
-    def add(self, reward: float, metrics: np.ndarray, info: dict, summed_info: tuple[str, ...]):
+    def add(self, reward: float, info: dict, summed_info: tuple[str, ...], metrics: np.ndarray | None = None):
+        """One step; `metrics` are the RTRRL step's (STEP_METRICS), if any."""
         self.steps += 1
         self.ret += reward
-        self.metric_sums += metrics
-        self.td_abs_sum += abs(float(metrics[0]))
+        if metrics is not None:
+            self.metric_sums = metrics if self.metric_sums is None else self.metric_sums + metrics
+            self.td_abs_sum += abs(float(metrics[0]))
         for k in summed_info:
             if k in info:
                 self.info_sums[k] = self.info_sums.get(k, 0.0) + float(info[k])
@@ -45,11 +47,13 @@ class EpisodeLog:
 
     def summary(self) -> dict:
         n = max(self.steps, 1)
-        means = {f"mean_{k}": v / n for k, v in zip(STEP_METRICS, self.metric_sums)}
+        means = {} if self.metric_sums is None else {
+            **{f"mean_{k}": v / n for k, v in zip(STEP_METRICS, self.metric_sums)},
+            "mean_abs_td_error": self.td_abs_sum / n,
+        }
         return {
             "return": self.ret, "steps": self.steps, "lap_finished": bool(self.finished), **self.info_sums, **means,
-            "mean_abs_td_error": self.td_abs_sum / n, "agent_seconds": self.agent_seconds,
-            "env_seconds": self.env_seconds,
+            "agent_seconds": self.agent_seconds, "env_seconds": self.env_seconds,
         }
 
 
@@ -94,7 +98,7 @@ def run_online(
         metrics = np.asarray(metrics)  # waits for the step: the next action is ready too
         current.agent_seconds += time.perf_counter() - t1
         current.env_seconds += t1 - t0
-        current.add(float(reward), metrics, info, summed_info)
+        current.add(float(reward), info, summed_info, metrics)
         t += 1
         if terminated or truncated:
             logs.append(current.summary())

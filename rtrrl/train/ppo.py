@@ -33,6 +33,7 @@ from rtrrl.flat import Flattener
 from rtrrl.networks import RecurrentNet
 from rtrrl.policy import TanhGaussian
 from rtrrl.train.finetune import LapRun, frozen_encoder
+from rtrrl.train.online import EpisodeLog
 
 
 @dataclass(frozen=True)
@@ -122,36 +123,31 @@ class PPO:
         L = self.config.chunk
         states = (s.actor.cell.init_state(), s.critic.cell.init_state())
         key, keys = jax.random.split(s.key)
-        xs, us, logps, values, rewards, starts, trace = [], [], [], [], [], [], []
-        sums, ret, done, t, agent_seconds, env_seconds = {}, 0.0, False, 0, 0.0, 0.0
-        terminated = False
+        xs, us, logps, values, rewards, starts = [], [], [], [], [], []
+        log, done, terminated = EpisodeLog(), False, False
         while not done:
-            if t % L == 0:
+            if log.steps % L == 0:
                 starts.append(states)
             t0 = time.perf_counter()
-            states, x, u, logp, v, action = self._act(s.actor, s.critic, states, jnp.asarray(obs), t == 0,
-                                                      jax.random.fold_in(keys, t))
+            states, x, u, logp, v, action = self._act(s.actor, s.critic, states, jnp.asarray(obs), log.steps == 0,
+                                                      jax.random.fold_in(keys, log.steps))
             action = np.asarray(action)
             t1 = time.perf_counter()
             obs, reward, terminated, truncated, info = env.step(action)
-            env_seconds += time.perf_counter() - t1
-            agent_seconds += t1 - t0
+            log.env_seconds += time.perf_counter() - t1
+            log.agent_seconds += t1 - t0
             if record is not None:
-                trace.append(record(env, info))
-            for k in summed_info:
-                if k in info:
-                    sums[k] = sums.get(k, 0.0) + float(info[k])
+                log.trace.append(record(env, info))
+            log.add(float(reward), info, summed_info)
             xs.append(x), us.append(u), logps.append(logp), values.append(v), rewards.append(float(reward))
-            ret, t, done = ret + float(reward), t + 1, terminated or truncated
+            done = terminated or truncated
         t0 = time.perf_counter()
         bootstrap = 0.0 if terminated else float(self._value(s.critic, states[1], jnp.asarray(obs)))
-        agent_seconds += time.perf_counter() - t0
+        log.agent_seconds += time.perf_counter() - t0
         data = {"x": jnp.stack(xs), "u": jnp.stack(us), "logp": jnp.stack(logps),
                 "value": np.asarray(jnp.stack(values), np.float64), "reward": np.asarray(rewards),
                 "bootstrap": bootstrap, "starts": _stack(starts)}
-        summary = {"return": ret, "steps": t, "lap_finished": bool(info.get("lap_finished", False)), **sums,
-                   "agent_seconds": agent_seconds, "env_seconds": env_seconds}
-        return eqx.tree_at(lambda m: m.key, s, key), data, summary, trace
+        return eqx.tree_at(lambda m: m.key, s, key), data, log.summary(), log.trace
 
     # -- update ----------------------------------------------------------------------------------
     def chunks(self, data):

@@ -1,6 +1,6 @@
 """Behaviour cloning, then RTRRL fine-tuning, on Pendulum-v1 with the velocity masked (a small, fast study).
 
-    python experiments/pendulum.py --cell lru --seeds 0 1 2 3
+    python experiments/pendulum.py --cell lru --seeds 0 1 2
 
 Per seed: record 30 episodes of the timid swinger (rtrrl/envs/pendulum.py), clone it into a recurrent policy
 (BC, 60 epochs), fine-tune that policy online with RTRRL (rewards × 0.1), and print the mean mode-action

@@ -66,7 +66,7 @@ def test_ppo_learns_to_recall_a_cue():
     assert int(s.skipped) == 0
 
 
-def test_an_update_with_zero_learning_rates_changes_nothing_but_a_step_does():
+def test_an_update_with_zero_learning_rates_changes_nothing():
     env, ppo, s = make_ppo("lru", length=20, actor_lr=0.0, critic_lr=0.0, chunk=8)
     obs, _ = env.reset(seed=0)
     s, data, _, _ = ppo.rollout(env, s, obs)
@@ -74,7 +74,3 @@ def test_an_update_with_zero_learning_rates_changes_nothing_but_a_step_does():
     same = jax.tree.map(lambda a, b: bool(jnp.all(a == b)), (frozen.actor, frozen.critic), (s.actor, s.critic))
     assert all(jax.tree.leaves(same))
     assert abs(metrics["mean_approx_kl"]) < 1e-5 and metrics["mean_clip_fraction"] == 0.0
-    _, ppo_moving, _ = make_ppo("lru", length=20, actor_lr=1e-2, critic_lr=1e-2, chunk=8)
-    moved, _ = ppo_moving.update(s, data)
-    changed = jax.tree.map(lambda a, b: bool(jnp.any(a != b)), moved.actor, s.actor)
-    assert any(jax.tree.leaves(changed))

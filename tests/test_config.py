@@ -2,6 +2,7 @@
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 
@@ -26,6 +27,10 @@ def test_the_paper_profile_and_the_smoke_profile_parse():
     assert smoke.seeds == [0] and smoke.finetune.gamma == 0.99  # overrides on top of the paper profile
     assert paper.linetracking.shift_rad == 0.1 and paper.linetracking.shift_after_steps == 10_000  # 0.1 rad after 100 s
     assert smoke.linetracking.cells == ["lrcssm"] and smoke.linetracking.layout == "oval"
+    recipe = load_params(ROOT / "experiments/profiles/paper.yaml", ROOT / "experiments/profiles/adam_decay.yaml")
+    schedule = recipe.finetune.agent_config().actor_lr.optax()
+    assert float(schedule(1999)) == 0.0 and np.isclose(float(schedule(2000)), 1e-5)  # the critic learns first
+    assert np.isclose(float(schedule(10_000)), 1e-6) and recipe.finetune.feedback == "readout"
 
 
 @pytest.mark.parametrize(

@@ -37,7 +37,8 @@ class EpisodeLog:
         self.steps += 1
         self.ret += reward
         if metrics is not None:
-            self.metric_sums = metrics if self.metric_sums is None else self.metric_sums + metrics
+            base = np.zeros(len(metrics)) if self.metric_sums is None else self.metric_sums  # float64 sums
+            self.metric_sums = base + metrics
             self.td_abs_sum += abs(float(metrics[0]))
         for k in summed_info:
             if k in info:

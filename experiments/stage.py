@@ -190,7 +190,8 @@ def run_stage(args, p, group):
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("stage", choices=STAGES["linetracking"], help="shift_sun: LineTracking only")
+    parser.add_argument("stage", choices=list(dict.fromkeys(STAGES["carracing"] + STAGES["linetracking"])),
+                        help="shift_sun: LineTracking only; ppo: CarRacing only")
     parser.add_argument("--task", choices=sorted(PATHS), default="carracing")
     parser.add_argument("--cell")
     parser.add_argument("--seed", type=int)

@@ -1,0 +1,10 @@
+"""Test order: pytest-xdist hands test files to its workers in collection order (`--dist loadfile`), so the
+longest files go first; started last, the smoke `dvc repro` (≈ 7 min) left one worker idle for minutes."""
+
+LONGEST_FIRST = ["test_pipeline.py", "test_agent_finetuning.py", "test_sweeps.py", "test_carracing.py",
+                 "test_linetracking_pipeline.py"]
+
+
+def pytest_collection_modifyitems(items):
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: the rest keep their order

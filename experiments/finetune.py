@@ -17,7 +17,8 @@ import argparse
 import json
 from pathlib import Path
 
-from common import add_agent_arguments, add_ppo_arguments, add_task_arguments, agent_config, make_env, ppo_config, write_json
+from common import (add_agent_arguments, add_ppo_arguments, add_task_arguments, agent_config, make_env, ppo_config,
+                    write_json)
 
 from rtrrl.checkpoint import load_model
 from rtrrl.envs.carracing import FINETUNE_SEED
@@ -56,8 +57,8 @@ def main(argv=None):
     config, run_laps = (ppo_config(args), ppo_finetune) if args.algo == "ppo" else (agent_config(args), finetune)
     line = args.task == "linetracking"
     log = log_path(args.out) if line else None
-    run = {"stage": "finetune" if args.algo == "rtrrl" else "ppo", "cell": spec.cell, "seed": args.seed, "checkpoint": str(args.checkpoint),
-           "params": json.dumps(vars(args), default=str)}
+    run = {"stage": "finetune" if args.algo == "rtrrl" else "ppo", "cell": spec.cell, "seed": args.seed,
+           "checkpoint": str(args.checkpoint), "params": json.dumps(vars(args), default=str)}
     env = make_env(args, log=log, run=run)
     try:
         laps = run_laps(

@@ -275,7 +275,8 @@ def markdown(p, group: str, sections: dict) -> str:
               f"Recurrent PPO on the same checkpoints, laps and evaluation tracks (clip {p.ppo.clip}, {p.ppo.epochs} "
               f"epochs per lap, truncated BPTT over {p.ppo.chunk} steps; γ, λ, learning rates and penalty as RTRRL's). "
               "Evaluation return over tracks × seeds:", "",
-              "| cell | RTRRL median | RTRRL mean ± std | PPO median | PPO mean ± std | tracks × seeds |", "|---|---|---|---|---|---|"]
+              "| cell | RTRRL median | RTRRL mean ± std | PPO median | PPO mean ± std | tracks × seeds |",
+              "|---|---|---|---|---|---|"]
     for cell in p.cells:
         r, q = cr["after"].get(cell) or [np.nan], cr["ppo"].get(cell) or [np.nan]
         lines.append(f"| {cell} | {np.median(r):.1f} | {np.mean(r):.1f} ± {np.std(r):.1f} | {np.median(q):.1f} | "

@@ -35,7 +35,8 @@ def test_keep_best_returns_the_epoch_with_the_lowest_validation_loss():
     actor = RecurrentNet.build("lru", 3, 32, 2, key=jax.random.PRNGKey(0), readout_scale=0.1)
     config = BCConfig(epochs=25, lr=3e-2, seq_len=16, batch_size=2, val_fraction=0.25)
     last, history = train_bc(BCModel(actor), POLICY, demos, config, key=jax.random.PRNGKey(1))
-    best, history_best = train_bc(BCModel(actor), POLICY, demos, replace(config, keep_best=True), key=jax.random.PRNGKey(1))
+    best, history_best = train_bc(BCModel(actor), POLICY, demos, replace(config, keep_best=True),
+                                  key=jax.random.PRNGKey(1))
     losses = [row["val_loss"] for row in history]
     assert [row["val_loss"] for row in history_best] == losses  # the same run, only the kept model differs
     best_epoch = int(np.argmin(losses))

@@ -142,8 +142,8 @@ def test_pipeline_demos_pretrain_evaluate_finetune_resume(tmp_path):
     finetune_cmd.main(ppo_argv + ["--out", str(tmp_path / "ppo_straight")])
     steps[0] = 0
     with pytest.raises(KeyboardInterrupt):
-        ppo_finetune(make_carracing(max_episode_steps=25), spec, model, PPOConfig(actor_lr=1e-3, critic_lr=1e-3, chunk=8),
-                     tmp_path / "ppo", laps=3, track_seed=FINETUNE_SEED, summed_info=TASKS["carracing"].summed_info,
+        ppo_finetune(make_carracing(max_episode_steps=25), spec, model,
+                     PPOConfig(actor_lr=1e-3, critic_lr=1e-3, chunk=8), tmp_path / "ppo", laps=3, track_seed=FINETUNE_SEED, summed_info=TASKS["carracing"].summed_info,
                      record=dies_in_lap_two, progress=False)
     finetune_cmd.main(ppo_argv + ["--out", str(tmp_path / "ppo")])
     untimed = lambda folder: [{k: v for k, v in json.loads(line).items() if not k.endswith("_seconds")}

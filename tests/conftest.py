@@ -1,5 +1,6 @@
-"""Test order: pytest-xdist hands test files to its workers in collection order (`--dist loadfile`), so the
-longest files go first; started last, the smoke `dvc repro` (≈ 7 min) left one worker idle for minutes."""
+"""Test order: pytest-xdist hands test files to its two workers in collection order (`--dist loadfile
+--no-loadscope-reorder`; by default it would sort files by their number of tests and start the one-test
+smoke `dvc repro`, ≈ 7 min, last), so the longest files are collected first."""
 
 LONGEST_FIRST = ["test_pipeline.py", "test_agent_finetuning.py", "test_sweeps.py", "test_carracing.py",
                  "test_linetracking_pipeline.py"]

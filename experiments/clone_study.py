@@ -7,7 +7,8 @@ for every cell × seed on CarRacing, and the table of how well the clones drive.
 Per (cell, seed): BC on the same demonstrations (3 x 1000 frames of the scripted driver, recorded once into
 OUT/demos), then one episode per evaluation track with the mode action (the paper's evaluation) and one with
 sampled actions (what on-policy fine-tuning executes), and σ on the demonstration frames. Each run's result is
-OUT/runs/CELL_SEED.json, so a killed study resumes where it stopped; OUT/clone_study.md and .json hold the
+OUT/runs/CELL_SEED.json, so a killed study resumes where it stopped (under the same settings, stored in
+OUT/settings.json with the driver's: anything else is refused); OUT/clone_study.md and .json hold the
 table: per cell, median and IQR over seeds × tracks of the modified and standard return, laps finished per
 seed (median over seeds of the tracks finished), the off-road fraction and σ.
 """
@@ -36,6 +37,39 @@ def record_demos(folder: Path, episodes: int, frames: int, driver_seed: int) -> 
 
     demos.main(["--out", str(folder), "--episodes", str(episodes), "--frames", str(frames),
                 "--seed", str(driver_seed)])
+
+
+RESUMABLE = ("cells", "seeds", "jobs", "out")  # may change between invocations of one study
+
+
+def study_settings(args: argparse.Namespace) -> dict:
+    """What every run of a study shares: the arguments (but RESUMABLE) and the scripted driver's settings."""
+    from dataclasses import asdict
+
+    from rtrrl.envs.drivers import AverageHumanDriver
+
+    driver = asdict(AverageHumanDriver(seed=args.driver_seed))
+    driver.pop("rng", None)
+    fixed = {k: v for k, v in vars(args).items() if k not in RESUMABLE}
+    return json.loads(json.dumps({**fixed, "driver": driver}))
+
+
+def check_resumable(out: Path, settings: dict) -> None:
+    """Runs in OUT resume only under the settings that made them; anything else is a new study."""
+    path = out / "settings.json"
+    if not path.exists():
+        if (out / "runs").exists() or (out / "demos").exists():
+            raise SystemExit(f"{out} holds runs or demos but no settings.json: they cannot be resumed safely; "
+                             f"delete {out}/runs and {out}/demos or choose another --out")
+        out.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(settings, indent=1))
+        return
+    stored = json.loads(path.read_text())
+    changed = [f"{k}: {stored.get(k)!r} there, {settings.get(k)!r} now" for k in sorted(set(stored) | set(settings))
+               if stored.get(k) != settings.get(k)]
+    if changed:
+        raise SystemExit(f"{path} was made with other settings (" + "; ".join(changed)
+                         + f"): choose another --out, or delete {out} to start this study again")
 
 
 def demo_sigma(model, policy, episodes) -> list[float]:
@@ -150,7 +184,7 @@ def summarise(runs: list[dict], cells: list[str]) -> tuple[dict, str]:
     return summary, "\n".join(lines)
 
 
-def main(argv=None):
+def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--cells", nargs="+", choices=sorted(CELLS), default=["ctrnn", "lru", "lrcssm"])
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
@@ -163,9 +197,14 @@ def main(argv=None):
     parser.add_argument("--jobs", type=int, default=2, help="(cell, seed) runs side by side, one core each")
     add_model_arguments(parser)
     add_bc_arguments(parser)
-    args = parser.parse_args(argv)
+    return parser
+
+
+def main(argv=None):
+    args = build_parser().parse_args(argv)
 
     started = time.perf_counter()
+    check_resumable(args.out, study_settings(args))
     if not (args.out / "demos").exists():
         record_demos(args.out / "demos", args.demo_episodes, args.demo_frames, args.driver_seed)
     todo = [(c, s) for c in args.cells for s in args.seeds if not (args.out / "runs" / f"{c}_{s}.json").exists()]

@@ -48,6 +48,9 @@ def add_bc_arguments(parser: argparse.ArgumentParser):
                    help="demonstrated a/m are clipped this far inside (−1, 1) before atanh (full steering lock)")
     g.add_argument("--shift", type=int, default=4,
                    help="augmentation: training windows of frames move by up to ± this many pixels (0: off)")
+    g.add_argument("--censor", action=argparse.BooleanOptionalAction, default=False,
+                   help="fit a demonstrated action at the environment's lower bound (a pedal at rest) as the event "
+                        "u ≤ atanh(low/m), a censored likelihood, instead of the point u = atanh(low/m)")
     g.add_argument("--carry-state", action=argparse.BooleanOptionalAction, default=True,
                    help="windows start from the state reached along the recording (else from zero)")
     g.add_argument("--keep-best", action=argparse.BooleanOptionalAction, default=True,
@@ -67,7 +70,8 @@ def bc_config(args) -> BCConfig:
     return BCConfig(epochs=args.epochs, lr=args.lr, seq_len=args.seq_len, batch_size=args.batch_size,
                     val_fraction=args.val_fraction, rec_weight=args.rec_weight,
                     action_margin=args.action_margin, keep_best=args.keep_best, select_from=args.select_from,
-                    select_every=args.select_every, shift=args.shift, carry_state=args.carry_state)
+                    select_every=args.select_every, shift=args.shift, carry_state=args.carry_state,
+                    censor_low=TASKS[args.task].action_low if args.censor else None)
 
 
 def selection_score(args, spec: ModelSpec):

@@ -78,13 +78,25 @@ class TanhGaussian:
         mu, sigma = self.split(z)
         return mu + sigma * jax.random.normal(key, mu.shape, mu.dtype)
 
-    def log_prob(self, z: jax.Array, u: jax.Array) -> jax.Array:
-        """log π(squash(u)) under the head output z, summed over action dimensions."""
+    def _log_density(self, z: jax.Array, u: jax.Array) -> jax.Array:
+        """log π per action dimension, (A,)."""
         mu, sigma = self.split(z)
         gauss = -0.5 * ((u - mu) / sigma) ** 2 - jnp.log(sigma) - LOG_SQRT_2PI
         # log(1 − tanh²u) = 2 (log 2 − u − softplus(−2u)), stable for large |u|
         log_dtanh = 2.0 * (math.log(2.0) - u - jax.nn.softplus(-2.0 * u))
-        return jnp.sum(gauss - log_dtanh - jnp.log(jnp.asarray(self.scale, z.dtype)))
+        return gauss - log_dtanh - jnp.log(jnp.asarray(self.scale, z.dtype))
+
+    def log_prob(self, z: jax.Array, u: jax.Array) -> jax.Array:
+        """log π(squash(u)) under the head output z, summed over action dimensions."""
+        return jnp.sum(self._log_density(z, u))
+
+    def censored_log_prob(self, z: jax.Array, u: jax.Array, censored: jax.Array) -> jax.Array:
+        """Log-likelihood of a demonstrated action whose dimensions `censored` (bool, (A,)) the environment
+        clipped at its lower bound: there the datum is the event u_d ≤ u_d (u holds the bound's pre-squash
+        value), log Φ((u_d − μ_d)/σ_d), a Tobit likelihood; elsewhere the density of `log_prob`."""
+        mu, sigma = self.split(z)
+        below = jax.scipy.stats.norm.logcdf((u - mu) / sigma)
+        return jnp.sum(jnp.where(censored, below, self._log_density(z, u)))
 
     def entropy(self, z: jax.Array) -> jax.Array:
         """Entropy of the pre-squash Gaussian, Σ (log σ + ½ log 2πe): the bonus that keeps σ from collapsing."""

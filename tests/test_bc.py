@@ -8,7 +8,7 @@ import numpy as np
 
 from rtrrl.networks import RecurrentNet
 from rtrrl.policy import TanhGaussian
-from rtrrl.train.bc import BCConfig, BCModel, actions_to_u, recording_states, train_bc, window_loss, windows
+from rtrrl.train.bc import BCConfig, BCModel, actions_to_u, bc_targets, recording_states, train_bc, window_loss, windows
 
 POLICY = TanhGaussian((1.0,))
 
@@ -24,7 +24,7 @@ def noisy_demos(seed=0, episodes=4, length=64):
 
 
 def val_loss(model, demos, config):
-    episodes = [(o, actions_to_u(POLICY, a, config.action_margin)) for o, a in demos]
+    episodes = [(o, bc_targets(POLICY, a, config.action_margin)) for o, a in demos]
     _, (obs, u, starts) = windows(episodes, config.seq_len, config.val_fraction)
     states = recording_states(model, episodes, starts)
     losses = [window_loss(model, POLICY, jnp.asarray(o), jnp.asarray(a), 0.0, jax.tree.map(lambda s: s[i], states))[0]
@@ -48,10 +48,12 @@ def test_keep_best_returns_the_epoch_with_the_lowest_validation_loss():
     np.testing.assert_allclose(val_loss(last, demos, config), losses[-1], rtol=1e-5)
 
 
-def test_a_pedal_at_rest_in_most_frames_gives_a_mode_near_the_demonstrated_mean():
-    """The scripted CarRacing driver's gas is exactly 0 in 57 % of its frames, at random. Squashed onto the
-    environment's [0, 1] box, 0 is the boundary: atanh sends it to −∞ (the margin), the fit drags μ far below
-    the box and the mode barely presses the pedal. On the symmetric box a pedal at rest is u = 0."""
+PEDAL_BOX = ((-1.0, 0.0, 0.0), (1.0, 1.0, 1.0))  # CarRacing's: steer, gas, brake
+
+
+def fit_pedal_demos(censor: bool):
+    """BC on demos whose gas is exactly 0 in 57 % of the frames, at random (as the old scripted CarRacing
+    driver's), brake never pressed; returns (policy, head outputs z along the first demo, all actions)."""
     rng = np.random.default_rng(0)
     demos = []
     for _ in range(4):
@@ -59,16 +61,44 @@ def test_a_pedal_at_rest_in_most_frames_gives_a_mode_near_the_demonstrated_mean(
         steer = 0.5 * np.tanh(obs[:, 0])
         gas = np.where(rng.random(128) < 0.57, 0.0, 0.5)
         demos.append((obs, np.stack([steer, gas, np.zeros(128)], axis=1).astype(np.float32)))
-    policy = TanhGaussian.for_box((-1.0, 0.0, 0.0), (1.0, 1.0, 1.0))
+    policy = TanhGaussian.for_box(*PEDAL_BOX)
     actor = RecurrentNet.build("lru", 3, 16, 6, key=jax.random.PRNGKey(0), readout_scale=0.1)
-    config = BCConfig(epochs=60, lr=1e-2, seq_len=32, batch_size=4, val_fraction=0.0)
+    config = BCConfig(epochs=60, lr=1e-2, seq_len=32, batch_size=4, val_fraction=0.0,
+                      censor_low=PEDAL_BOX[0] if censor else None)
     model, _ = train_bc(BCModel(actor), policy, demos, config, key=jax.random.PRNGKey(1))
     _, zs = jax.lax.scan(lambda s, x: model.actor.step(s, x), model.actor.cell.init_state(), jnp.asarray(demos[0][0]))
+    return policy, zs, demos
+
+
+def test_a_pedal_at_rest_in_most_frames_gives_a_mode_near_the_demonstrated_mean():
+    """Squashed onto the environment's [0, 1] box, a pedal at rest (0) is the boundary: atanh sends it to −∞
+    (the margin), the fit drags μ far below the box and the mode barely presses the pedal. On the symmetric
+    box a pedal at rest is u = 0."""
+    policy, zs, demos = fit_pedal_demos(censor=False)
     modes = np.asarray(jax.vmap(policy.mode)(zs))
     demonstrated = np.concatenate([a for _, a in demos])
     assert abs(modes[:, 1].mean() - demonstrated[:, 1].mean()) < 0.05, (modes[:, 1].mean(), demonstrated[:, 1].mean())
     assert abs(modes[:, 2].mean()) < 0.05, modes[:, 2].mean()  # brake never pressed: the mode does not press it either
     assert np.mean(np.abs(modes[:, 0] - demos[0][1][:, 0])) < 0.2  # and the steering that the input explains
+
+
+def applied_samples(policy, zs, n=64):
+    """What the environment applies for n samples per frame: m·tanh(u) clipped to its box, (n·T, A)."""
+    keys = jax.random.split(jax.random.PRNGKey(7), n)
+    u = jax.vmap(lambda k: jax.vmap(policy.sample)(jax.random.split(k, len(zs)), zs))(keys)
+    return np.clip(np.asarray(policy.squash(u)).reshape(-1, zs.shape[1] // 2), *PEDAL_BOX)
+
+
+def test_censored_bc_rests_the_pedals_the_demonstrator_rested_in_the_sampled_policy():
+    """A pedal at rest is every u ≤ 0 to the environment. Fitted as the point u = 0, half the samples press
+    the never-pressed brake (the sampled clone brakes all the time); fitted as the event u ≤ 0 (censored),
+    the samples press it rarely, and the sampled gas keeps the demonstrated mean."""
+    demonstrated = np.concatenate([a for _, a in fit_pedal_demos(censor=True)[2]])
+    plain = applied_samples(*fit_pedal_demos(censor=False)[:2])
+    censored = applied_samples(*fit_pedal_demos(censor=True)[:2])
+    assert np.mean(plain[:, 2] > 0) > 0.3, np.mean(plain[:, 2] > 0)  # the failure that this option fixes
+    assert np.mean(censored[:, 2] > 0) < 0.05, np.mean(censored[:, 2] > 0)
+    assert abs(censored[:, 1].mean() - demonstrated[:, 1].mean()) < 0.05, (censored[:, 1].mean(), demonstrated[:, 1].mean())
 
 
 def test_a_shifted_window_is_one_translation_of_all_its_frames():

@@ -214,3 +214,18 @@ def test_a_lap_is_committed_by_the_state_file_whatever_laps_jsonl_shows(tmp_path
     np.testing.assert_array_equal(loaded.real, buffers.real)
     store.laps_file.write_text('{"lap": 0, "return": 1.0}\n{"lap": 1, "return": 2.0}\n')  # a lap not committed
     assert store.load()[0] == [{"lap": 0, "return": 1.0}]
+
+
+def test_a_diverged_lap_stops_the_run_and_is_not_recorded(tmp_path):
+    from rtrrl.flat import Buffers
+    from rtrrl.train.finetune import LapRun, RunDiverged
+
+    buffers = Buffers(np.ones(4, np.float32), np.zeros(2, np.uint32))
+    run = LapRun(tmp_path, laps=3, progress=False)
+    run.lap_done({"return": 1.0, "steps": 10, "mean_value": 0.5, "mean_restored": 0.0}, [], buffers)
+    with pytest.raises(RunDiverged, match="lap 1 diverged .*mean_value"):
+        run.lap_done({"return": -992.0, "steps": 10, "mean_value": float("nan"), "mean_restored": 0.0}, [], buffers)
+    with pytest.raises(RunDiverged, match="restored"):
+        run.lap_done({"return": 5.0, "steps": 10, "mean_value": 0.5, "mean_restored": 0.01}, [], buffers)
+    assert [json.loads(line)["lap"] for line in (tmp_path / "laps.jsonl").read_text().splitlines()] == [0]
+    assert LapRun(tmp_path, laps=3, progress=False).remaining == 2  # a resumed run starts after the good lap

@@ -56,10 +56,12 @@ def test_linetracking_demos_pretrain_evaluate_finetune_with_a_killed_run(tmp_pat
     assert len(eval_log.poses) == 120
     assert np.sum(eval_log.rewards[:, 1]) == pytest.approx(ev["total_return"], rel=1e-4)
 
-    # a fine-tuning process killed (SIGKILL) during lap 1, then the same command again
+    # a fine-tuning process killed (SIGKILL) during lap 1, then the same command again. Tiny rates: this tests
+    # killing and resuming; at the paper's 1e-6 / 1e-5 this H-8 LrcSSM's parameters overflow within 3 laps of
+    # 400 steps, which now stops the run (`RunDiverged`) instead of logging laps that are not a result
     run = tmp_path / "ft"
     cmd = [sys.executable, str(EXPERIMENTS / "finetune.py"), "--task", "linetracking", "--checkpoint", str(ckpt),
-           "--out", str(run), "--laps", "3", "--max-lap-steps", "400", "--actor-lr", "1e-5", "--critic-lr", "1e-4",
+           "--out", str(run), "--laps", "3", "--max-lap-steps", "400", "--actor-lr", "1e-9", "--critic-lr", "1e-8",
            "--summary", str(tmp_path / "ft.json")]
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)

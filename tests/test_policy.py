@@ -74,3 +74,16 @@ def test_invalid_box_is_rejected():
         TanhGaussian.for_box((1.0,), (0.0,))
     with pytest.raises(ValueError, match="positive"):
         TanhGaussian((0.0, 1.0))
+
+
+def test_a_censored_dimension_counts_the_probability_of_every_u_below_the_bound():
+    from scipy.stats import norm
+
+    p = TanhGaussian((1.0, 1.0))
+    z = jnp.array([0.3, -0.2, 0.1, 0.4])
+    mu, sigma = (np.asarray(v, np.float64) for v in p.split(z))
+    u = jnp.array([0.0, 0.7])
+    both = p.censored_log_prob(z, u, jnp.array([True, False]))
+    density = lambda d: norm.logpdf(float(u[d]), mu[d], sigma[d]) - np.log(1 - np.tanh(float(u[d])) ** 2)
+    np.testing.assert_allclose(both, norm.logcdf((0.0 - mu[0]) / sigma[0]) + density(1), rtol=1e-5)
+    np.testing.assert_allclose(p.censored_log_prob(z, u, jnp.array([False, False])), p.log_prob(z, u), rtol=1e-6)

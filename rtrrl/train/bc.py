@@ -21,7 +21,11 @@ tracks (`rtrrl.train.evaluate.closed_loop_score`). Measured on CarRacing: the cl
 swings by hundreds from one epoch to the next while the validation NLL only rises.
 
 Demonstrated actions map to the pre-squash u = atanh(a / m) (the policy's symmetric box, m = max |a|),
-clipped `action_margin` inside it.
+clipped `action_margin` inside it. With `censor_low` (the environment's lower action bound), a demonstrated
+a_d at that bound is what the environment made of every u_d ≤ atanh(low_d / m_d): it is fitted as that
+event, log Φ((atanh(low_d / m_d) − μ_d)/σ_d) (`TanhGaussian.censored_log_prob`), not as the point u_d.
+CarRacing's pedals at rest (a = 0 of [0, 1]) then put μ below 0 by a margin in σ, so that the sampled
+policy rests its pedals as the demonstrator did, instead of pressing them half the time with |u| ~ σ.
 """
 
 from __future__ import annotations
@@ -53,6 +57,7 @@ class BCConfig:
     select_every: int = 1
     carry_state: bool = True  # windows start from the state reached along the recording, not from zero
     shift: int = 0  # augmentation: each training window of frames moves by up to ± shift pixels (0: off)
+    censor_low: tuple[float, ...] | None = None  # the environment's lower action bound: actions at it are censored
 
     def __post_init__(self):
         if self.epochs < 1 or self.seq_len < 1 or self.batch_size < 1:
@@ -91,6 +96,18 @@ class BCModel(eqx.Module):
 
 def actions_to_u(policy: TanhGaussian, actions: np.ndarray, margin: float) -> np.ndarray:
     return policy.unsquash(actions, margin).astype(np.float32)
+
+
+def bc_targets(policy: TanhGaussian, actions: np.ndarray, margin: float, censor_low=None) -> np.ndarray:
+    """(T, 2A) float32: u = atanh(a / m) per frame, then 1 where the dimension is censored (a_d ≤ low_d, with
+    low_d > −m_d: the environment clips there), else 0. A censored u_d holds the bound's atanh(low_d / m_d)."""
+    actions = np.asarray(actions, np.float64)
+    censored = np.zeros(actions.shape, bool)
+    if censor_low is not None:
+        low = np.broadcast_to(np.asarray(censor_low, np.float64), actions.shape)
+        censored = (low > -np.asarray(policy.scale)) & (actions <= low + 1e-6)
+        actions = np.where(censored, low, actions)
+    return np.concatenate([actions_to_u(policy, actions, margin), censored.astype(np.float32)], axis=-1)
 
 
 def windows(episodes: Sequence[tuple[np.ndarray, np.ndarray]], seq_len: int, val_fraction: float):
@@ -146,8 +163,9 @@ def shifted(obs: jax.Array, shift: int, key: jax.Array) -> jax.Array:
     return jax.lax.dynamic_slice(padded, (0, dy, dx, 0), (L, H, W, C))
 
 
-def window_loss(model: BCModel, policy: TanhGaussian, obs, u, rec_weight: float, state0=None):
-    """Mean BC loss of one window (L, ...) from the recurrent state `state0` (None: a fresh one), and its terms."""
+def window_loss(model: BCModel, policy: TanhGaussian, obs, targets, rec_weight: float, state0=None):
+    """Mean BC loss of one window (L, ...) from the recurrent state `state0` (None: a fresh one), and its terms.
+    `targets` (L, 2A) are `bc_targets`."""
     xs = jax.vmap(model.encode)(obs)
 
     def body(state, x):
@@ -155,7 +173,8 @@ def window_loss(model: BCModel, policy: TanhGaussian, obs, u, rec_weight: float,
 
     state0 = model.actor.cell.init_state() if state0 is None else jax.lax.stop_gradient(state0)
     _, zs = jax.lax.scan(body, state0, xs)
-    nll = -jnp.mean(jax.vmap(policy.log_prob)(zs, u))
+    u, censored = jnp.split(targets, 2, axis=-1)
+    nll = -jnp.mean(jax.vmap(policy.censored_log_prob)(zs, u, censored > 0.5))
     if model.decoder is None:
         return nll, (nll, jnp.zeros(()))
     rec = jnp.mean(jax.vmap(model.decoder.reconstruction_error)(jax.vmap(model.prepare)(obs), xs))
@@ -179,15 +198,15 @@ def train_bc(
     closed-loop return on validation tracks), or without it −(validation loss). Scored rows carry "score";
     the kept one has "best": True.
     """
-    episodes = [(np.asarray(o), actions_to_u(policy, a, config.action_margin)) for o, a in episodes]
-    (obs_tr, u_tr, starts_tr), val = windows(episodes, config.seq_len, config.val_fraction)
+    episodes = [(np.asarray(o), bc_targets(policy, a, config.action_margin, config.censor_low)) for o, a in episodes]
+    (obs_tr, targets_tr, starts_tr), val = windows(episodes, config.seq_len, config.val_fraction)
     if len(obs_tr) == 0:
         raise ValueError(f"no training window of {config.seq_len} frames: demonstrations are too short")
     optimizer = optax.adam(config.lr)
     opt_state = optimizer.init(eqx.filter(model, eqx.is_inexact_array))
 
-    def batch_loss(m, obs, u, state0):
-        losses, parts = jax.vmap(lambda o, a, s0: window_loss(m, policy, o, a, config.rec_weight, s0))(obs, u, state0)
+    def batch_loss(m, obs, targets, state0):
+        losses, parts = jax.vmap(lambda o, t, s0: window_loss(m, policy, o, t, config.rec_weight, s0))(obs, targets, state0)
         return jnp.mean(losses), jax.tree.map(jnp.mean, parts)
 
     def start_states(m, starts):
@@ -198,10 +217,10 @@ def train_bc(
     frames = obs_tr.ndim == 5  # (N, L, H, W, C)
 
     @eqx.filter_jit
-    def train_step(m, opt_state, obs, u, state0, key):
+    def train_step(m, opt_state, obs, targets, state0, key):
         if config.shift > 0 and frames:
             obs = jax.vmap(lambda o, k: shifted(o, config.shift, k))(obs, jax.random.split(key, len(obs)))
-        (loss, parts), grads = eqx.filter_value_and_grad(batch_loss, has_aux=True)(m, obs, u, state0)
+        (loss, parts), grads = eqx.filter_value_and_grad(batch_loss, has_aux=True)(m, obs, targets, state0)
         updates, opt_state = optimizer.update(grads, opt_state, eqx.filter(m, eqx.is_inexact_array))
         m = eqx.apply_updates(m, updates)
         return eqx.tree_at(lambda mm: mm.actor, m, m.actor.project()), opt_state, loss, parts
@@ -219,7 +238,7 @@ def train_bc(
         for start in range(0, len(order), config.batch_size):
             idx = order[start : start + config.batch_size]
             state0 = jax.tree.map(lambda a: a[idx], states_tr)
-            model, opt_state, loss, _ = train_step(model, opt_state, jnp.asarray(obs_tr[idx]), jnp.asarray(u_tr[idx]),
+            model, opt_state, loss, _ = train_step(model, opt_state, jnp.asarray(obs_tr[idx]), jnp.asarray(targets_tr[idx]),
                                                    state0, jax.random.fold_in(k_shift, start))
             train_losses.append(float(loss))
         row = {"epoch": epoch, "train_loss": float(np.mean(train_losses))}

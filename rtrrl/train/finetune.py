@@ -89,6 +89,21 @@ class LapCheckpoints:
         tmp.replace(self.laps_file)
 
 
+class RunDiverged(FloatingPointError):
+    """A lap whose numbers are not a result: it is not committed, and the run stops at its last good lap."""
+
+
+def divergence(summary: dict) -> str | None:
+    """Why a lap's summary shows a diverged run, or None: a non-finite number (the agent had to skip steps on
+    non-finite values), or a restore of the last good parameters."""
+    bad = [k for k, v in summary.items() if isinstance(v, (float, np.floating)) and not np.isfinite(v)]
+    if bad:
+        return "non-finite " + ", ".join(bad)
+    if summary.get("mean_restored", 0.0) > 0:
+        return "the agent restored its last good parameters"
+    return None
+
+
 class LapRun:
     """The bookkeeping of a lap-by-lap run, whatever learns in it: resume from the run folder, restore the
     environment's step counter, and after each lap record the summary and trace, checkpoint, update the bar.
@@ -111,7 +126,13 @@ class LapRun:
         return self.laps - len(self.summaries)
 
     def lap_done(self, summary: dict, trace: list, buffers: Buffers):
+        """Record and commit a finished lap; a diverged one raises `RunDiverged` instead (nothing is written)."""
         lap = len(self.summaries)
+        why = divergence(summary)
+        if why is not None:
+            self.bar.close()
+            raise RunDiverged(f"lap {lap} diverged ({why}): not recorded; {self.store.folder} keeps its "
+                              f"{lap} good laps. Lower the learning rates, or raise the penalty.")
         self.env_steps += summary["steps"]
         if trace and self.summarise_trace is not None:
             summary = {**summary, **self.summarise_trace(np.asarray(trace))}

@@ -1,19 +1,16 @@
-"""MCAP run logs: real files written by a simulated run, read back, segmented, truncated and corrupted;
-and a bag from an independent writer (mcap-ros2-support only, message definitions spelled out here)."""
+"""MCAP run logs: real files written by a simulated run, read back, segmented, truncated and corrupted.
+Bags from other writers (a real car's types, rosbag2 folders): tests/test_foreign_bags.py."""
 
-import subprocess
-import sys
+import json
 
-import numpy as np
 import pytest
 from mcap.reader import make_reader
-from mcap_ros2.writer import Writer
 
 from rtrrl.envs.line_drivers import make_driver
 from rtrrl.envs.line_tracking import LineTrackingConfig, make_linetracking
-from rtrrl.logs.laps import segment_laps
+from rtrrl.logs.laps import main, segment_laps
 from rtrrl.logs.reader import DamagedLogWarning, read_run_log
-from rtrrl.logs.writer import McapRecorder, Topics
+from rtrrl.logs.writer import McapRecorder, RunLogWriter
 
 
 @pytest.fixture(scope="module")
@@ -54,6 +51,15 @@ def test_laps_from_the_log_match_the_simulators_own_laps(simulated_run):
     assert not laps[-1].complete  # the trailing part of the 4th lap
     assert log.event_frames == 1000
     assert log.metadata["rtrrl_run"]["cell"] == "lrcssm" and log.metadata["rtrrl_run"]["seed"] == "3"
+
+
+def test_the_command_prints_the_simulated_laps_as_strict_json(simulated_run, capsys):
+    path, sim_laps = simulated_run
+    main([str(path), "--json"])
+    rows = json.loads(capsys.readouterr().out, parse_constant=lambda name: pytest.fail(f"not strict JSON: {name}"))
+    assert [row["complete"] for row in rows] == [True] * len(sim_laps) + [False]  # the run starts at the segment
+    assert [row["reward"] for row in rows[:-1]] == pytest.approx([lap["return"] for lap in sim_laps], rel=1e-5)
+    assert all(0.0 < row["mean_distance"] < row["max_distance"] for row in rows)
 
 
 def test_log_uses_ros2_encoding_standard_types_small_zstd_chunks(simulated_run):
@@ -110,62 +116,10 @@ def test_garbage_and_empty_files_warn_instead_of_crashing(tmp_path):
         assert len(log.poses) == 0
 
 
-# --- an independent writer: standard ROS 2 definitions written out by hand, no rtrrl code ---------------
-POSE_STAMPED = """std_msgs/Header header
-geometry_msgs/Pose pose
-================================================================================
-MSG: std_msgs/Header
-builtin_interfaces/Time stamp
-string frame_id
-================================================================================
-MSG: builtin_interfaces/Time
-int32 sec
-uint32 nanosec
-================================================================================
-MSG: geometry_msgs/Pose
-Point position
-Quaternion orientation
-================================================================================
-MSG: geometry_msgs/Point
-float64 x
-float64 y
-float64 z
-================================================================================
-MSG: geometry_msgs/Quaternion
-float64 x 0
-float64 y 0
-float64 z 0
-float64 w 1
-"""
-
-
-def test_a_bag_from_an_independent_writer_is_segmented(tmp_path):
-    """A car circling (radius 1 m, 40 Hz, 2.5 laps) on a real robot's topic name, with no reward topic."""
-    path = tmp_path / "robot.mcap"
-    with open(path, "wb") as f:
-        writer = Writer(f)
-        schema = writer.register_msgdef("geometry_msgs/msg/PoseStamped", POSE_STAMPED)
-        start = 1_700_000_000_000_000_000
-        for k in range(int(2.5 * 400)):
-            theta = -np.pi / 2 + 2 * np.pi * k / 400  # counter-clockwise, starting at (0, −1)
-            t = start + k * 25_000_000
-            writer.write_message("/pf/pose", schema, {
-                "header": {"stamp": {"sec": t // 10**9, "nanosec": t % 10**9}, "frame_id": "map"},
-                "pose": {"position": {"x": np.cos(theta), "y": np.sin(theta), "z": 0.0},
-                         "orientation": {"x": 0.0, "y": 0.0, "z": np.sin((theta + np.pi / 2) / 2),
-                                         "w": np.cos((theta + np.pi / 2) / 2)}}}, log_time=t)
-        writer.finish()
-    log = read_run_log(path, Topics(pose="/pf/pose"))
-    segment = np.array([[0.5, 0.0], [1.5, 0.0]])  # across the circle at (1, 0), A→B right of +y motion
-    laps = segment_laps(log, segment)
-    complete = [lap for lap in laps if lap.complete]
-    assert len(complete) == 3 and not laps[-1].complete
-    assert complete[0].duration == pytest.approx(2.5, abs=0.03)  # the first crossing is a quarter circle in
-    assert [lap.duration for lap in complete[1:]] == pytest.approx([10.0, 10.0], abs=0.03)
-    assert all(np.isnan(lap.mean_distance) and lap.reward == 0.0 for lap in laps)  # no line, no reward topic
-
-    out = subprocess.run([sys.executable, "-m", "rtrrl.logs.laps", str(path), "--pose-topic", "/pf/pose",
-                          "--start-finish", "0.5", "0", "1.5", "0"], capture_output=True, text=True, check=True)
-    rows = out.stdout.strip().splitlines()
-    assert rows[0].startswith("lap") and len(rows) == 1 + len(laps)
-    assert rows[2].split()[3] == "10.00"
+def test_a_run_closed_before_its_first_step_has_no_laps_and_no_error(tmp_path):
+    with RunLogWriter(tmp_path / "empty.mcap", {"cell": "lrcssm"}, {"start_finish": [[0, -1], [0, 1]]}):
+        pass
+    log = read_run_log(tmp_path / "empty.mcap")
+    assert log.damage is None and log.channels == {} and log.metadata["rtrrl_run"]["cell"] == "lrcssm"
+    with pytest.warns(UserWarning, match="empty.mcap: no poses on /pose; no laps"):
+        assert segment_laps(log) == []

@@ -1,4 +1,4 @@
-"""Writing a LineTracking run as one ROS 2 MCAP file (SPEC §4).
+"""Writing a LineTracking run as one ROS 2 MCAP file (read back by `rtrrl.logs.reader`).
 
 Per environment step, stamped with the simulation time: `/pose` geometry_msgs/msg/PoseStamped (the car's
 mid-point, yaw as a z-rotation quaternion), `/drive` ackermann_msgs/msg/AckermannDriveStamped (steering

@@ -1,1 +1,1 @@
-"""ROS 2 MCAP run logs of LineTracking runs: writing, robust reading, lap segmentation (SPEC §4)."""
+"""ROS 2 MCAP run logs of LineTracking runs: writing, robust reading, lap segmentation."""

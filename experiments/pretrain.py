@@ -19,6 +19,7 @@ from tqdm import tqdm
 
 from rtrrl.cells import CELLS
 from rtrrl.checkpoint import ModelSpec, save_model
+from rtrrl.data.checked_npz import DemoFormatError
 from rtrrl.tasks import TASKS
 from rtrrl.envs.carracing import SELECT_SEEDS, make_carracing
 from rtrrl.envs.line_tracking import LineTrackingConfig, make_linetracking
@@ -105,7 +106,10 @@ def main(argv=None):
     add_bc_arguments(parser)
     args = parser.parse_args(argv)
 
-    episodes = TASKS[args.task].load_demos(args.demos)
+    try:
+        episodes = TASKS[args.task].load_demos(args.demos)
+    except DemoFormatError as err:  # one line naming the file and field, exit code 1, no traceback
+        parser.exit(1, f"{parser.prog}: {err}\n")
     spec = model_spec(args, episodes[0][0].shape[1:])
     config = bc_config(args)
     key_model, key_train = jax.random.split(jax.random.PRNGKey(args.seed))

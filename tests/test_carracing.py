@@ -93,6 +93,7 @@ def test_demo_files_with_the_wrong_shape_or_dtype_are_rejected(tmp_path):
         ("obs", np.zeros((5, 64, 64, 3), np.uint8), "field 'obs' has shape"),
         ("action", np.zeros((5, 3), np.float64), "field 'action' has dtype float64"),
         ("reward", np.zeros(4, np.float32), "differ in length"),
+        ("action", np.full((5, 3), np.nan, np.float32), r"field 'action' has 15 non-finite value\(s\), the first \(nan\)"),
     ]:
         path = tmp_path / f"bad_{field}.npz"
         np.savez(path, **{**good, field: bad})

@@ -173,8 +173,8 @@ def test_dataset_files_round_trip_and_bad_files_name_the_file_and_field(tmp_path
     np.savez(bad, data=np.zeros((2, 64, 128), np.uint8), filtered_owp_mask=np.zeros((64, 128), bool))
     with pytest.raises(DemoFormatError, match=r"frame_0000005\.npz: field 'action' is missing"):
         load_frame(bad)
-    np.savez(bad, data=np.full((2, 64, 128), 3, np.uint8), filtered_owp_mask=np.zeros((64, 128), bool), action=np.zeros(3))
-    with pytest.raises(DemoFormatError, match=r"frame_0000005\.npz: field 'data' must be binary"):
+    np.savez(bad, data=np.full((2, 64, 128), -1, np.int8), filtered_owp_mask=np.zeros((64, 128), bool), action=np.zeros(3))
+    with pytest.raises(DemoFormatError, match=r"frame_0000005\.npz: field 'data' has values down to -1, expected ≥ 0"):
         load_frame(bad)
 
 

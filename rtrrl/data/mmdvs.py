@@ -1,43 +1,188 @@
-"""LineTracking demonstrations in the MMDVS-LF file layout: one `.npz` per event frame (SPEC §3.2).
+"""LineTracking demonstrations in the file layout of the real MMDVS-LF dataset: one `.npz` per frame (SPEC §3.2).
 
-A recording session is a folder of frame files, in time order by the number in their names
-(`frame_0000000.npz`, …); a dataset is a folder of session folders (or one session folder). Fields:
+**Reading** (`load_dataset`) accepts the real dataset's files as its code (CPS-TUWien/mmdvs,
+`training_scripts/`) reads them, and ours. A session is a folder of frame files in time order by file name
+(the dataset's code sorts by name); a dataset is one flat folder of frames (how the real archives extract)
+or a folder of session folders. Fields of a frame file:
 
-| field               | dtype        | shape                          | meaning                                      |
-|---------------------|--------------|--------------------------------|----------------------------------------------|
-| `data`              | uint8 / bool | (2, 64, 128) (or (64, 128, 2)) | event frame: polarity (ON, OFF), height, width; 1 = ≥ 1 event |
-| `filtered_owp_mask` | uint8 / bool | (64, 128)                      | pixels whose events survive a background-activity filter (an event pixel with ≥ 1 event pixel among its 8 neighbours) |
-| `action`            | float        | (3,)                           | steer ∈ [−1, 1], throttle ∈ [0, 1], brake ∈ [0, 1] |
+* `data`: bool, integer or float, values ≥ 0; channels ON, OFF; (H, W, 2) or (2, H, W) with H × W = 64k × 128k,
+  k ∈ {1, 2, 4}, or the same with W and H swapped. Integer: an event frame (binary or counts); float: a time
+  surface.
+* `filtered_owp_mask`: bool, integer or float, 0/1: the pixels (and channels) kept by the background-activity
+  filter; `data`'s spatial shape, or any shape numpy broadcasts to `data`'s, e.g. (H, W, 1).
+* `action`: float or integer, (1,), (2,) or (3,): steer ∈ [−1, 1], throttle ∈ [0, 1], brake ∈ [0, 1]; missing
+  ones are filled from `DEFAULT_ACTION` (straight, the throttle that holds 1 m/s, no brake).
 
-This is the layout of the real MMDVS-LF dataset, so its sessions can be dropped in instead of the simulated
-ones. Frames are returned channel-last, (T, 64, 128, 2) uint8, like every image observation in rtrrl.
-An optional `session.json` in a session folder holds how it was recorded (driver style, layout, seed).
+The model sees `data * filtered_owp_mask`, as in the dataset's code (a mask of `data`'s spatial shape first gets
+a channel axis of length 1), pooled over k × k blocks to the model's (64, 128, 2), the pooled value of a block B:
+
+  * binary event frames (integer, every value of the session 0/1): OR, f_B = max_{p∈B} f_p: an event somewhere
+    in the block, what a 64 × 128 sensor's binary frame shows; uint8 ∈ {0, 1}, the simulator's format;
+  * event counts (integer, some value of the session > 1): sum, f_B = Σ_{p∈B} f_p: the block's events; float32;
+  * time surfaces (float): max, f_B = max_{p∈B} f_p: the value of the block's most recent event (averaging would
+    mix it with the silent pixels' zeros); float32.
+
+A spatial shape with rows = 2 × columns, e.g. (256, 128, 2), is read as x-major (W, H) and transposed: the
+dataset's resolutions are 128 × 256 and 256 × 512 (H × W), but its model code unpacks (height, width, channels)
+as `W, H, C` and declares its input (256, 128, 2); which of the two its files hold is not known.
+Frames come back channel-last, (T, 64, 128, 2), like every image observation in rtrrl.
+
+**Writing** (`write_frame`) has one layout: `frame_NNNNNNN.npz` with `data` (2, 64, 128) uint8 ∈ {0, 1},
+`filtered_owp_mask` (64, 128) bool, all True (the simulator applies no filter, so the loaded frame is the one
+the policy saw), `action` (3,) float32. An optional `session.json` says how the session was recorded.
 """
 
 from __future__ import annotations
 
 import json
-import re
 from pathlib import Path
 
 import numpy as np
 
 from rtrrl.data.checked_npz import DemoFormatError, load_checked
+from rtrrl.envs.line_tracking import ACTION_HIGH, ACTION_LOW, CarConfig, RewardConfig
 
 HEIGHT, WIDTH = 64, 128
+SCALES = (1, 2, 4)  # k: frames of 64k × 128k pixels; the real dataset has k = 2 and 4
+ACTION_NAMES = ("steer", "throttle", "brake")
+# filling a short action: straight, the throttle that holds the reward's reference speed against drag
+# (v = a_max · throttle / drag: 1.5 /s · 1 m/s / 3 m/s² = 0.5), no brake
+DEFAULT_ACTION = np.array([0.0, CarConfig().drag * RewardConfig().ref_speed / CarConfig().max_accel, 0.0], np.float32)
+BINARY, COUNTS, TIME_SURFACE = "a binary event frame", "event counts", "a time surface"  # what a frame holds
+NUMBERS = (np.bool_, np.integer, np.floating)
 SCHEMA = {
-    "data": ((np.integer, np.bool_), ((2, HEIGHT, WIDTH), (HEIGHT, WIDTH, 2))),
-    "filtered_owp_mask": ((np.integer, np.bool_), (HEIGHT, WIDTH)),
-    "action": (np.floating, (3,)),
+    "data": (NUMBERS, (None, None, None)),
+    "filtered_owp_mask": (NUMBERS, ((None, None), (None, None, None))),
+    "action": ((np.floating, np.integer), ((1,), (2,), (3,))),
 }
 
 
-def support_mask(frame: np.ndarray) -> np.ndarray:
-    """(H, W) bool: pixels with an event whose 8-neighbourhood holds another event pixel."""
-    active = frame.any(axis=-1)
-    padded = np.pad(active, 1).astype(np.int16)
-    neighbours = sum(np.roll(np.roll(padded, dy, 0), dx, 1) for dy in (-1, 0, 1) for dx in (-1, 0, 1))[1:-1, 1:-1]
-    return active & (neighbours - active >= 1)
+def frame_layout(shape: tuple, path: Path) -> tuple[int, int, bool]:
+    """(channel axis 0 or 2, scale k, x-major) of a `data` shape (H, W, 2), (2, H, W), (W, H, 2) or (2, W, H)."""
+    for axis in (2, 0):
+        if shape[axis] != 2:
+            continue
+        a, b = (s for i, s in enumerate(shape) if i != axis)
+        for rows, cols, x_major in ((a, b, False), (b, a, True)):
+            if rows % HEIGHT == 0 and rows // HEIGHT in SCALES and cols == 2 * rows:
+                return axis, rows // HEIGHT, x_major
+    sizes = ", ".join(f"{HEIGHT * k} × {WIDTH * k}" for k in SCALES)
+    raise DemoFormatError(f"{path}: field 'data' has shape {shape}, expected (H, W, 2) or (2, H, W) with H × W one "
+                          f"of {sizes} (or W × H)")
+
+
+def checked_mask(mask: np.ndarray, data_shape: tuple, channel_axis: int, path: Path) -> np.ndarray:
+    """The 0/1 mask, shaped to multiply `data` as the dataset's code does (a spatial mask gets the channel axis)."""
+    if mask.shape == tuple(s for i, s in enumerate(data_shape) if i != channel_axis):
+        mask = np.expand_dims(mask, channel_axis)
+    try:
+        fits = np.broadcast_shapes(mask.shape, data_shape) == data_shape
+    except ValueError:
+        fits = False
+    if not fits:
+        raise DemoFormatError(f"{path}: field 'filtered_owp_mask' has shape {mask.shape}, expected a shape that "
+                              f"broadcasts to field 'data''s {data_shape}")
+    if not np.isin(mask, (0, 1)).all():
+        raise DemoFormatError(f"{path}: field 'filtered_owp_mask' has values in [{mask.min()}, {mask.max()}], "
+                              "expected 0/1")
+    return mask
+
+
+def channel_last(data: np.ndarray, channel_axis: int, x_major: bool) -> np.ndarray:
+    """(H, W, 2) view of `data` laid out as `frame_layout` found it."""
+    frame = np.moveaxis(data, channel_axis, -1)
+    return frame.swapaxes(0, 1) if x_major else frame
+
+
+def pool(frame: np.ndarray, k: int, reduce) -> np.ndarray:
+    """(64k, 128k, C) → (64, 128, C): `reduce` (np.sum, np.max) over each k × k block."""
+    h, w, c = frame.shape
+    return reduce(frame.reshape(h // k, k, w // k, k, c), axis=(1, 3))
+
+
+def frame_kind(data: np.ndarray) -> str:
+    """TIME_SURFACE for float data; for integer data BINARY if every value is 0/1, else COUNTS."""
+    if np.issubdtype(data.dtype, np.floating):
+        return TIME_SURFACE
+    return BINARY if data.max(initial=0) <= 1 else COUNTS
+
+
+def full_action(action: np.ndarray, path: Path) -> np.ndarray:
+    """(n,) action, n ∈ {1, 2, 3} → (3,) float32 (steer, throttle, brake), entries n… from `DEFAULT_ACTION`."""
+    full = np.concatenate([action.astype(np.float32), DEFAULT_ACTION[len(action):]])
+    outside = (full < ACTION_LOW) | (full > ACTION_HIGH)
+    if outside.any():
+        d = int(np.argmax(outside))
+        raise DemoFormatError(f"{path}: field 'action' has {ACTION_NAMES[d]} (index {d}) = {full[d]:g}, expected "
+                              f"[{ACTION_LOW[d]:g}, {ACTION_HIGH[d]:g}]")
+    return full
+
+
+def load_frame(path: Path) -> tuple[np.ndarray, np.ndarray, str]:
+    """(pooled frame (64, 128, 2), action (3,) float32, kind) of one frame file; errors name the file and field.
+
+    frame = pool(data ⊙ mask): a time surface max-pooled (float32), counts sum-pooled (float32), a binary
+    frame sum-pooled to its number of event pixels per block (uint8, ≤ k²), which `load_session` ORs (> 0)."""
+    path = Path(path)
+    fields = load_checked(path, SCHEMA)
+    data = fields["data"]
+    channel_axis, k, x_major = frame_layout(data.shape, path)
+    if data.min(initial=0) < 0:
+        raise DemoFormatError(f"{path}: field 'data' has values down to {data.min()}, expected ≥ 0 (event counts "
+                              "or time-surface values per polarity)")
+    masked = data * checked_mask(fields["filtered_owp_mask"], data.shape, channel_axis, path)
+    kind = frame_kind(data)
+    pooled = pool(channel_last(masked, channel_axis, x_major), k, np.max if kind == TIME_SURFACE else np.sum)
+    return pooled.astype(np.uint8 if kind == BINARY else np.float32), full_action(fields["action"], path), kind
+
+
+def session_kind(files: list[Path], kinds: tuple[str, ...]) -> str:
+    """The session's kind: TIME_SURFACE (every frame float), BINARY (every frame binary), else COUNTS."""
+    surface = [kind == TIME_SURFACE for kind in kinds]
+    if any(surface) != all(surface):
+        i = surface.index(not surface[0])
+        raise DemoFormatError(f"{files[i]}: field 'data' holds {kinds[i]} ({'float' if surface[i] else 'integer'}) "
+                              f"but {files[0].name}'s holds {kinds[0]}, expected one kind per session")
+    return COUNTS if COUNTS in kinds else kinds[0]
+
+
+def frame_files(folder: Path) -> list[Path]:
+    """The `.npz` files directly in `folder`, in name order (the dataset's time order)."""
+    return sorted(Path(folder).glob("*.npz"), key=lambda p: p.name)
+
+
+def load_session(folder: Path) -> tuple[np.ndarray, np.ndarray]:
+    """(frames (T, 64, 128, 2), actions (T, 3) float32) of one session folder: uint8 ∈ {0, 1} for binary event
+    frames (block OR), float32 for counts (block sum) and time surfaces (block max)."""
+    files = frame_files(folder)
+    if not files:
+        raise DemoFormatError(f"{folder}: no frame .npz files")
+    frames, actions, kinds = zip(*(load_frame(f) for f in files))
+    frames = np.stack(frames)
+    if session_kind(files, kinds) == BINARY:
+        return (frames > 0).astype(np.uint8), np.stack(actions)
+    return frames.astype(np.float32), np.stack(actions)
+
+
+def session_folders(root: Path) -> list[Path]:
+    """[root] if `root` holds frame files (a flat folder), else its sub-folders that do, by name."""
+    root = Path(root)
+    if not root.is_dir():
+        raise DemoFormatError(f"{root}: dataset folder not found")
+    sessions = sorted((d for d in root.iterdir() if d.is_dir() and frame_files(d)), key=lambda d: d.name)
+    if frame_files(root):
+        if sessions:
+            raise DemoFormatError(f"{root}: holds frame files and session folders ({sessions[0].name}, …), expected "
+                                  "one flat folder of frames or a folder of session folders")
+        return [root]
+    if not sessions:
+        raise DemoFormatError(f"{root}: no frame .npz files in it or in its sub-folders")
+    return sessions
+
+
+def load_dataset(root: Path) -> list[tuple[np.ndarray, np.ndarray]]:
+    """[(frames (T, 64, 128, 2), actions (T, 3))] of every session under `root` (`session_folders`)."""
+    return [load_session(s) for s in session_folders(root)]
 
 
 def frame_path(session: Path, index: int) -> Path:
@@ -45,56 +190,14 @@ def frame_path(session: Path, index: int) -> Path:
 
 
 def write_frame(session: Path, index: int, frame: np.ndarray, action: np.ndarray) -> Path:
-    """Write event frame (64, 128, 2) and its action as frame file `index` of a session folder."""
+    """Write event frame (64, 128, 2) ∈ {0, 1} and action (3,) as frame file `index` of a session folder."""
     frame = np.asarray(frame, np.uint8)
     if frame.shape != (HEIGHT, WIDTH, 2):
         raise ValueError(f"event frame must be ({HEIGHT}, {WIDTH}, 2), got {frame.shape}")
     path = frame_path(session, index)
-    np.savez_compressed(path, data=np.moveaxis(frame, -1, 0), filtered_owp_mask=support_mask(frame),
+    np.savez_compressed(path, data=np.moveaxis(frame, -1, 0), filtered_owp_mask=np.ones((HEIGHT, WIDTH), bool),
                         action=np.asarray(action, np.float32))
     return path
-
-
-def _frame_number(path: Path) -> int:
-    numbers = re.findall(r"\d+", path.stem)
-    if not numbers:
-        raise DemoFormatError(f"{path}: frame file name has no frame number")
-    return int(numbers[-1])
-
-
-def load_frame(path: Path) -> tuple[np.ndarray, np.ndarray]:
-    """(event frame (64, 128, 2) uint8, action (3,) float32); errors name the file and the field."""
-    fields = load_checked(path, SCHEMA)
-    data = fields["data"]
-    frame = (np.moveaxis(data, 0, -1) if data.shape[0] == 2 else data).astype(np.int64)
-    if frame.max(initial=0) > 1 or frame.min(initial=0) < 0:
-        raise DemoFormatError(f"{path}: field 'data' must be binary (0/1), has values in [{frame.min()}, {frame.max()}]")
-    action = fields["action"].astype(np.float32)
-    if not np.all(np.isfinite(action)):
-        raise DemoFormatError(f"{path}: field 'action' is not finite: {action}")
-    return frame.astype(np.uint8), action
-
-
-def load_session(folder: Path) -> tuple[np.ndarray, np.ndarray]:
-    """(frames (T, 64, 128, 2) uint8, actions (T, 3) float32) of one session folder, in frame-number order."""
-    files = sorted(Path(folder).glob("*.npz"), key=_frame_number)
-    if not files:
-        raise DemoFormatError(f"{folder}: no frame .npz files")
-    frames, actions = zip(*(load_frame(f) for f in files))
-    return np.stack(frames), np.stack(actions)
-
-
-def load_dataset(root: Path) -> list[tuple[np.ndarray, np.ndarray]]:
-    """Every session under `root` (its sub-folders with frame files, or `root` itself), sorted by name."""
-    root = Path(root)
-    if not root.is_dir():
-        raise DemoFormatError(f"{root}: dataset folder not found")
-    sessions = sorted(d for d in root.iterdir() if d.is_dir() and any(d.glob("*.npz")))
-    if not sessions and any(root.glob("*.npz")):
-        sessions = [root]
-    if not sessions:
-        raise DemoFormatError(f"{root}: no session folders with frame .npz files")
-    return [load_session(s) for s in sessions]
 
 
 def write_session_info(folder: Path, info: dict) -> None:

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import yaml
 
-from rtrrl.config import ConfigError, merge, parse_params, read_yaml
+from rtrrl.config import ConfigError, load_params, merge, read_yaml
 
 PROFILES = Path(__file__).resolve().parent / "profiles"
 
@@ -26,11 +26,11 @@ def main(argv=None):
     parser.add_argument("--out", type=Path, default=Path("params.yaml"))
     args = parser.parse_args(argv)
     source = Path(args.profile) if args.profile.endswith((".yaml", ".yml")) else PROFILES / f"{args.profile}.yaml"
+    paper = PROFILES / "paper.yaml"
+    overrides = None if args.profile == "paper" else source
     try:
-        data = read_yaml(PROFILES / "paper.yaml")
-        if args.profile != "paper":
-            data = merge(data, read_yaml(source))
-        parse_params(data, str(source))
+        load_params(paper, overrides)  # an error names the file at fault: paper.yaml or the profile
+        data = read_yaml(paper) if overrides is None else merge(read_yaml(paper), read_yaml(overrides))
     except ConfigError as err:
         sys.exit(f"error: {err}")
     header = f"# Profile '{args.profile}', written by experiments/profile.py from experiments/profiles/.\n"

@@ -1,7 +1,9 @@
 """Typed experiment configuration: params.yaml (the paper profile) + an optional override profile.
 
 `load_params(path, profile=None)` parses YAML into frozen dataclasses and stops at the first problem with
-one message naming the key and the file: an unknown key, a wrong type, or a value out of range.
+one message naming the key and the file: an unknown or missing key, a wrong type, or a value out of range.
+The base file names every section and key (the dataclass defaults serve code that builds configs directly);
+a profile overrides some of them.
 """
 
 from __future__ import annotations
@@ -204,6 +206,10 @@ def _build(cls, data, where: str):
     for key in data:
         if key not in fields:
             raise ConfigError(f"{where}.{key}: unknown key (known: {', '.join(fields)})")
+    for name in fields:
+        if name not in data:
+            kind = "section" if dataclasses.is_dataclass(hints[name]) else "key"
+            raise ConfigError(f"{where}.{name}: missing {kind} (no defaults: the file must write it down)")
     values = {}
     for name, value in data.items():
         key = f"{where}.{name}"

@@ -3,7 +3,9 @@
 The tracking URI is `MLFLOW_TRACKING_URI` if set, else SQLite at the repository root (`mlflow.db`), with
 artifacts under `mlartifacts/` there (absolute paths, fixed when the experiment is created). The database
 and the experiment are created once, before any parallel writer (`ensure_experiment`). Metrics are
-buffered and written with `log_batch` (a `log_metric` per value costs ~5 ms on SQLite).
+buffered and written with `log_batch` (a `log_metric` per value costs ~5 ms on SQLite), each step with its
+own timestamp. Every run carries the git commit of the code (`mlflow.source.git.commit`, absent outside a
+git checkout) and, under `dvc repro`, the DVC stage (`dvc.stage`, e.g. `pretrain@lru-0`).
 """
 
 from __future__ import annotations
@@ -25,6 +27,22 @@ def repo_root() -> Path:
         return Path(out.stdout.strip())
     except (subprocess.CalledProcessError, FileNotFoundError):
         return Path.cwd()
+
+
+def git_commit(folder: Path) -> str | None:
+    """HEAD's commit of the git checkout at `folder`; None if it is none (or git is missing)."""
+    try:
+        out = subprocess.run(["git", "-C", str(folder), "rev-parse", "--verify", "HEAD"], capture_output=True,
+                             text=True, check=True)
+    except (subprocess.CalledProcessError, FileNotFoundError):
+        return None
+    return out.stdout.strip()
+
+
+def source_tags() -> dict:
+    """The code's git commit and the DVC stage running it, where known."""
+    tags = {"mlflow.source.git.commit": git_commit(repo_root()), "dvc.stage": os.environ.get("DVC_STAGE")}
+    return {k: v for k, v in tags.items() if v}
 
 
 def tracking_uri() -> str:
@@ -60,7 +78,7 @@ class Run:
     """One MLflow run with buffered metrics."""
 
     def __init__(self, client, run_id: str):
-        self.client, self.run_id, self._metrics = client, run_id, []
+        self.client, self.run_id, self._metrics, self._last_ms = client, run_id, [], {}
 
     def log_params(self, params: dict):
         from mlflow.entities import Param
@@ -69,13 +87,17 @@ class Run:
         for i in range(0, len(items), 100):
             self.client.log_batch(self.run_id, params=items[i : i + 100])
 
-    def log_metrics(self, metrics: dict, step: int = 0):
+    def log_metrics(self, metrics: dict, step: int = 0, timestamp: float | None = None):
+        """Buffer `metrics` at `step`, stamped `timestamp` (seconds since the epoch) or now; a metric's "now"
+        stamps strictly increase (by 1 ms where its steps come faster)."""
         from mlflow.entities import Metric
 
         now = int(time.time() * 1000)
         for k, v in metrics.items():
             if isinstance(v, (int, float)) and not isinstance(v, bool):
-                self._metrics.append(Metric(k, float(v), now, int(step)))
+                ms = int(timestamp * 1000) if timestamp is not None else max(now, self._last_ms.get(k, -1) + 1)
+                self._last_ms[k] = ms
+                self._metrics.append(Metric(k, float(v), ms, int(step)))
         if len(self._metrics) >= 900:
             self.flush()
 
@@ -102,7 +124,7 @@ def parent_run(stage: str, group: str) -> str:
     if found:
         return found[0].info.run_id
     run = client.create_run(experiment, run_name=stage, tags={"rtrrl.stage": stage, "rtrrl.group": group,
-                                                              "rtrrl.parent": "true"})
+                                                              "rtrrl.parent": "true", **source_tags()})
     client.set_terminated(run.info.run_id)
     return run.info.run_id
 
@@ -113,7 +135,8 @@ def child_run(stage: str, group: str, name: str, params: dict | None = None, tag
     client = _client()
     parent = parent_run(stage, group)
     experiment = ensure_experiment()
-    all_tags = {"mlflow.parentRunId": parent, "rtrrl.stage": stage, "rtrrl.group": group, **(tags or {})}
+    all_tags = {"mlflow.parentRunId": parent, "rtrrl.stage": stage, "rtrrl.group": group, **source_tags(),
+                **(tags or {})}
     created = client.create_run(experiment, run_name=name, tags={k: _stringify(v) for k, v in all_tags.items()})
     run = Run(client, created.info.run_id)
     if params:

@@ -6,10 +6,13 @@
 
 Search space (paper, Bayesian table): actor lr log-uniform [1e-7, 1e-4], critic lr log-uniform [1e-5, 1e-2],
 parameter-change penalty {0, 1e-2, 1e-5}, actor warmup {0, 1000, 3000} steps, and the actor-lr decay
-schedule {constant, linear, cosine, exponential}. Needs pretrained checkpoints (`dvc repro pretrain`).
+schedule {constant, linear, cosine, exponential}. Needs pretrained checkpoints: without them it stops before
+any worker starts, naming the files and the `dvc repro` command that makes them.
 """
 
 from __future__ import annotations
+
+import functools
 
 import driver
 import optuna
@@ -38,8 +41,11 @@ def open_study(args, seed: int | None = None) -> optuna.Study:
 def worker(args, index: int, n_trials: int):
     driver.worker_setup(index)
     study = open_study(args, seed=args.sampler_seed + index)
-    objective = driver.objective_for(args, driver.load(args), suggest)
-    study.optimize(objective, n_trials=n_trials, catch=(Diverged,), callbacks=[driver.print_trial])
+    driver.optimize(study, driver.objective_for(args, driver.load(args), suggest), n_trials, catch=(Diverged,))
+
+
+def remaining(args, study) -> int:
+    return max(args.trials - driver.finished_trials(study), 0)
 
 
 def main(argv=None):
@@ -48,12 +54,13 @@ def main(argv=None):
     parser.add_argument("--sampler-seed", type=int, default=0)
     args = parser.parse_args(argv)
     params = driver.load(args)  # validate before starting anything
+    driver.check_checkpoints(args, params)
     args.study_name = args.study_name or f"bayes-{args.cell}-{args.profile or 'params'}"
     study = open_study(args)
-    remaining = max(args.trials - driver.finished_trials(study), 0)
-    print(f"study {args.study_name}: {driver.finished_trials(study)} trials finished, {remaining} to run "
-          f"with {args.workers} worker(s), {len(params.seeds[: args.seeds_per_trial] if args.seeds_per_trial else params.seeds)} seed(s) per trial")
-    driver.run_workers(worker, args, remaining)
+    driver.fail_dead_workers(study)  # a study whose sweep was killed
+    print(f"study {args.study_name}: {driver.finished_trials(study)} trials finished, {remaining(args, study)} to "
+          f"run with {args.workers} worker(s), {len(driver.trial_seeds(args, params))} seed(s) per trial")
+    driver.run_workers(worker, args, open_study, functools.partial(remaining, args))
     driver.write_best(open_study(args), args.best_out)
 
 

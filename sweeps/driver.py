@@ -3,6 +3,13 @@
 Several worker processes attach to one study (spawned, never forked after JAX is imported), each with its
 own sampler seed and core. Default storage: a journal file under sweeps/results/; `--storage` takes an RDB
 URL (PostgreSQL for several machines: postgresql+psycopg2://user@host/db). A study resumes by name.
+
+A killed worker's trial is failed and queued again (`RETRY`, at most `MAX_RETRY` times; a trial that a retry
+replaced does not count towards the study's trials). Each trial records its worker (host and pid); the
+driver fails the RUNNING trials whose worker on this host is gone, after a round of workers in which one
+was killed (then a new round runs the rest) and whenever a sweep starts, so rerunning the sweep command
+recovers a study whose whole sweep was killed. The journal has no heartbeat; on an RDB, Optuna's heartbeat
+also fails the trials of workers lost on other machines (no beat for `GRACE_PERIOD` seconds).
 """
 
 from __future__ import annotations
@@ -10,15 +17,28 @@ from __future__ import annotations
 import argparse
 import hashlib
 import multiprocessing as mp
+import os
+import socket
 import sys
+import warnings
 from pathlib import Path
 
 import optuna
 import yaml
+from optuna.exceptions import ExperimentalWarning, UpdateFinishedTrialError
+from optuna.trial import TrialState
+
+warnings.filterwarnings("ignore", category=ExperimentalWarning)  # heartbeat and retry are experimental
 
 RESULTS = Path(__file__).resolve().parent / "results"
 ROOT = Path(__file__).resolve().parents[1]
-FINISHED = (optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.FAIL, optuna.trial.TrialState.PRUNED)
+CHECKPOINTS = ROOT / "checkpoints/pretrain"
+FINISHED = (TrialState.COMPLETE, TrialState.FAIL, TrialState.PRUNED)
+PRETRAINING = ("demos", "model", "pretrain")  # the params sections that make a checkpoint
+WORKER = "worker"  # user attribute of a trial: {"host": ..., "pid": ...} of the process running it
+MAX_RETRY = 2
+HEARTBEAT_INTERVAL, GRACE_PERIOD = 60, 180
+RETRY = optuna.storages.RetryHeartbeatStaleTrialCallback(max_retry=MAX_RETRY)
 
 
 def parser(description: str) -> argparse.ArgumentParser:
@@ -31,7 +51,7 @@ def parser(description: str) -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=1, help="worker processes on one study")
     p.add_argument("--seeds-per-trial", type=int, default=None, help="default: all seeds of the profile")
     p.add_argument("--cell", default="lru")
-    p.add_argument("--checkpoints", type=Path, default=ROOT / "checkpoints/pretrain",
+    p.add_argument("--checkpoints", type=Path, default=CHECKPOINTS,
                    help="pretrained models, as the pipeline's pretrain stage writes them")
     p.add_argument("--best-out", type=Path, default=None, help="YAML of the best parameters (a profile)")
     return p
@@ -53,10 +73,36 @@ def load(args):
         sys.exit(f"error: {err}")
 
 
+def trial_seeds(args, params) -> list[int]:
+    return params.seeds[: args.seeds_per_trial] if args.seeds_per_trial else params.seeds
+
+
+def make_checkpoints_command(cell: str, seeds: list[int], profile: str | None, same_pretraining: bool) -> str:
+    """The pipeline's pretrain stages for `seeds`, under the profile's settings where they differ."""
+    repro = "dvc repro " + " ".join(f"pretrain@{cell}-{seed}" for seed in seeds)
+    return repro if same_pretraining else f"python experiments/profile.py {profile} && {repro}"
+
+
+def check_checkpoints(args, params):
+    """Stop before any worker starts if a checkpoint that the trials fine-tune is missing."""
+    from objective import checkpoint_path
+    from rtrrl.config import load_params
+
+    seeds = [s for s in trial_seeds(args, params) if not checkpoint_path(args.checkpoints, args.cell, s).exists()]
+    if not seeds:
+        return
+    same = all(getattr(load_params(args.params), name) == getattr(params, name) for name in PRETRAINING)
+    files = ", ".join(str(checkpoint_path(args.checkpoints, args.cell, s)) for s in seeds)
+    note = "" if args.checkpoints.resolve() == CHECKPOINTS else f" (it writes {CHECKPOINTS}/)"
+    sys.exit(f"error: checkpoint(s) missing: {files}; make them with: "
+             f"{make_checkpoints_command(args.cell, seeds, args.profile, same)}{note}")
+
+
 def storage(url: str | None, study_name: str):
     """An RDB URL, a `*.journal` file path, or None for sweeps/results/<study>.journal."""
     if url and not url.endswith(".journal"):
-        return optuna.storages.RDBStorage(url, heartbeat_interval=60, grace_period=180)
+        return optuna.storages.RDBStorage(url, heartbeat_interval=HEARTBEAT_INTERVAL, grace_period=GRACE_PERIOD,
+                                          heartbeat_stale_trial_callback=RETRY)
     from optuna.storages.journal import JournalFileBackend
 
     path = Path(url) if url else RESULTS / f"{study_name}.journal"
@@ -69,30 +115,84 @@ def split(total: int, workers: int) -> list[int]:
     return [base + (i < extra) for i in range(workers)]
 
 
-def run_workers(worker, args, remaining: int):
-    """Run `worker(args, index, n_trials)` in `args.workers` spawned processes (in-process for one)."""
-    from rtrrl.tracking import ensure_experiment, parent_run
-
-    ensure_experiment()  # the database and the experiment exist before parallel writers start
-    parent_run(f"sweep:{args.study_name}", group_of(args.study_name))
+def run_round(worker, args, remaining: int) -> list[int]:
+    """Run `worker(args, index, n_trials)` in `args.workers` spawned processes (in-process for one); their
+    exit codes (negative: killed by that signal)."""
     shares = [n for n in split(remaining, max(args.workers, 1)) if n > 0]
-    if len(shares) <= 1:
-        if shares:
-            worker(args, 0, shares[0])
-        return
+    if len(shares) == 1:
+        worker(args, 0, shares[0])
+        return [0]
     ctx = mp.get_context("spawn")
     procs = [ctx.Process(target=worker, args=(args, i, n)) for i, n in enumerate(shares)]
     for proc in procs:
         proc.start()
     for proc in procs:
         proc.join()
-    bad = [p.exitcode for p in procs if p.exitcode != 0]
-    if bad:
-        sys.exit(f"error: {len(bad)} worker(s) exited with {bad}")
+    return [proc.exitcode for proc in procs]
+
+
+def run_workers(worker, args, open_study, remaining):
+    """Rounds of workers until `remaining(study)` is 0 or a round ends without a killed worker; after a kill,
+    the dead workers' trials are failed and queued again. A worker that exits with an error stops the sweep."""
+    from rtrrl.tracking import ensure_experiment, parent_run
+
+    ensure_experiment()  # the database and the experiment exist before parallel writers start
+    parent_run(f"sweep:{args.study_name}", group_of(args.study_name))
+    while (left := remaining(open_study(args))) > 0:
+        codes = run_round(worker, args, left)
+        if any(code > 0 for code in codes):
+            sys.exit(f"error: {sum(code != 0 for code in codes)} worker(s) exited with {codes}")
+        if all(code == 0 for code in codes):
+            return
+        print(f"{sum(code < 0 for code in codes)} worker(s) killed (exit codes {codes}): a new round runs the rest",
+              flush=True)
+        fail_dead_workers(open_study(args))
+
+
+def optimize(study, objective, n_trials: int, catch=()):
+    """`study.optimize`, each trial first recording its worker (host and pid)."""
+
+    def recorded(trial):
+        trial.set_user_attr(WORKER, {"host": socket.gethostname(), "pid": os.getpid()})
+        return objective(trial)
+
+    study.optimize(recorded, n_trials=n_trials, catch=catch, callbacks=[print_trial])
+
+
+def worker_alive(record: dict | None) -> bool:
+    """False only for a worker on this host whose process is gone (a record from elsewhere: assumed alive)."""
+    if not record or record["host"] != socket.gethostname():
+        return True
+    try:
+        os.kill(record["pid"], 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # a live process of another user
+        pass
+    return True
+
+
+def fail_dead_workers(study):
+    """Fail the RUNNING trials whose worker is gone and queue each again (RETRY)."""
+    for trial in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
+        record = trial.user_attrs.get(WORKER)
+        if worker_alive(record):
+            continue
+        try:
+            study.tell(trial.number, state=TrialState.FAIL)
+        except (ValueError, UpdateFinishedTrialError):  # finished meanwhile, e.g. by Optuna's heartbeat
+            continue
+        RETRY(study, trial)
+        again = "queued again" if len(RETRY.retry_history(trial)) < MAX_RETRY else f"{MAX_RETRY} retries: not again"
+        print(f"[{study.study_name}] trial {trial.number}: FAIL, its worker (pid {record['pid']} on "
+              f"{record['host']}) is gone; {again}", flush=True)
 
 
 def finished_trials(study) -> int:
-    return len(study.get_trials(deepcopy=False, states=FINISHED))
+    """Finished trials, not counting those that a retry replaced."""
+    trials = study.get_trials(deepcopy=False)
+    replaced = {n for trial in trials for n in RETRY.retry_history(trial)}
+    return sum(trial.state in FINISHED and trial.number not in replaced for trial in trials)
 
 
 def group_of(study_name: str) -> str:
@@ -101,13 +201,13 @@ def group_of(study_name: str) -> str:
 
 def print_trial(study, trial):
     value = "—" if trial.value is None else f"{trial.value:.2f}"
-    best = "" if trial.state != optuna.trial.TrialState.COMPLETE else f"  (best {study.best_value:.2f})"
+    best = "" if trial.state != TrialState.COMPLETE else f"  (best {study.best_value:.2f})"
     print(f"[{study.study_name}] trial {trial.number}: {trial.state.name} value {value} {trial.params}{best}",
           flush=True)
 
 
 def write_best(study, path: Path | None) -> Path | None:
-    complete = [t for t in study.get_trials(deepcopy=False) if t.state == optuna.trial.TrialState.COMPLETE]
+    complete = [t for t in study.get_trials(deepcopy=False) if t.state == TrialState.COMPLETE]
     if not complete:
         print("no completed trial: no best parameters")
         return None
@@ -129,9 +229,9 @@ def worker_setup(index: int):
 
 
 def objective_for(args, params, suggest):
-    from objective import Diverged, run_trial  # noqa: F401 (Diverged is caught by optimize)
+    from objective import run_trial
 
-    seeds = params.seeds[: args.seeds_per_trial] if args.seeds_per_trial else params.seeds
+    seeds = trial_seeds(args, params)
 
     def objective(trial):
         values = suggest(trial)

@@ -6,7 +6,8 @@
 
 Grid (paper): actor lr {1e-3, 1e-4, 1e-5, 1e-6}, critic lr {1e-3, 1e-4, 1e-5}, entropy {0, 1e-3, 1e-4},
 penalty {0, 1e-2, 1e-4, 1e-5}, actor warmup {0, 1000, 3000, 10000}. Every point is one trial; a point whose
-trial failed is queued again when the study is resumed. Needs pretrained checkpoints (`dvc repro pretrain`).
+trial failed is queued again when the study is resumed. Needs pretrained checkpoints: without them it stops
+before any worker starts, naming the files and the `dvc repro` command that makes them.
 """
 
 from __future__ import annotations
@@ -48,9 +49,12 @@ def open_study(args) -> optuna.Study:
 
 def worker(args, index: int, n_trials: int):
     driver.worker_setup(index)
-    study = open_study(args)
-    objective = driver.objective_for(args, driver.load(args), suggest)
-    study.optimize(objective, n_trials=n_trials, catch=(Diverged,), callbacks=[driver.print_trial])
+    driver.optimize(open_study(args), driver.objective_for(args, driver.load(args), suggest), n_trials,
+                    catch=(Diverged,))
+
+
+def waiting(study) -> int:
+    return len(study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.WAITING,)))
 
 
 def main(argv=None):
@@ -58,8 +62,10 @@ def main(argv=None):
     parser.add_argument("--full", action="store_true", help="the full product instead of one factor at a time")
     args = parser.parse_args(argv)
     params = driver.load(args)
+    driver.check_checkpoints(args, params)
     args.study_name = args.study_name or f"grid-{'full' if args.full else 'ofat'}-{args.cell}-{args.profile or 'params'}"
     study = open_study(args)
+    driver.fail_dead_workers(study)  # a study whose sweep was killed: its points are queued again
     f = params.finetune
     baseline = {"actor_lr": f.actor_lr, "critic_lr": f.critic_lr, "entropy": f.entropy, "penalty": f.penalty,
                 "warmup_steps": f.warmup_steps}
@@ -70,9 +76,8 @@ def main(argv=None):
     todo = [p for p in points(baseline, args.full) if tuple(sorted(p.items())) not in done | queued]
     for point in todo:
         study.enqueue_trial(point)  # failed points are queued again: GridSampler never retries them
-    waiting = len(study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.WAITING,)))
-    print(f"study {args.study_name}: {len(done)} points done, {waiting} queued, {args.workers} worker(s)")
-    driver.run_workers(worker, args, waiting)
+    print(f"study {args.study_name}: {len(done)} points done, {waiting(study)} queued, {args.workers} worker(s)")
+    driver.run_workers(worker, args, open_study, waiting)
     driver.write_best(open_study(args), args.best_out)
 
 

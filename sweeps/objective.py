@@ -9,6 +9,7 @@ the study goes on; ±inf is never returned as a result.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import tempfile
 from pathlib import Path
@@ -28,6 +29,11 @@ class Diverged(RuntimeError):
     """A fine-tuning run whose numbers are not a result."""
 
 
+def checkpoint_path(folder: Path, cell: str, seed: int) -> Path:
+    """Where the pipeline's pretrain stage writes the checkpoint of (cell, seed)."""
+    return folder / f"{cell}_{seed}.eqx"
+
+
 def with_finetune(params: Params, values: dict) -> Params:
     return dataclasses.replace(params, finetune=dataclasses.replace(params.finetune, **values))
 
@@ -42,25 +48,24 @@ def run_trial(trial: optuna.Trial, params: Params, values: dict, *, cell: str, s
                    {"cell": cell, "trial": trial.number}) as mlrun:
         lap_returns: list[float] = []
 
-        def report(lap: dict):
+        def report(seed: int, lap: dict):
             lap_returns.append(lap["return"])
             if not math.isfinite(lap["return"]) or lap["mean_skipped"] > 0 or lap["mean_restored"] > 0:
                 raise Diverged(f"trial {trial.number}: non-finite updates in lap {lap['lap']}")
+            mlrun.log_metrics({f"seed{seed}.lap_return": lap["return"]}, step=lap["lap"])  # stamped as it ends
             trial.report(float(np.mean(lap_returns)), step=len(lap_returns) - 1)
             if trial.should_prune():
                 raise optuna.TrialPruned()
 
         for seed in seeds:
-            spec, model, _ = load_model(checkpoints / f"{cell}_{seed}.eqx", expect={"cell": cell})
+            spec, model, _ = load_model(checkpoint_path(checkpoints, cell, seed), expect={"cell": cell})
             with tempfile.TemporaryDirectory() as folder:
                 try:
-                    laps = finetune(env, spec, model, config, Path(folder), laps=p.finetune.laps, seed=seed,
-                                    track_seed=p.env.finetune_track, on_lap=report, progress=False)
+                    finetune(env, spec, model, config, Path(folder), laps=p.finetune.laps, seed=seed,
+                             track_seed=p.env.finetune_track, on_lap=functools.partial(report, seed), progress=False)
                 except FloatingPointError as err:  # a non-finite state is never checkpointed
                     raise Diverged(f"trial {trial.number}, seed {seed}: {err}") from err
                 tuned = load_model(Path(folder) / "actor.eqx")[1]
-            for lap in laps:
-                mlrun.log_metrics({f"seed{seed}.lap_return": lap["return"]}, step=lap["lap"])
             evals = evaluate(env, tuned.actor, spec.policy, p.env.eval_tracks,
                              encode=tuned.encode)
             results.append(float(np.median([e["return"] for e in evals])))

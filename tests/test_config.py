@@ -1,5 +1,10 @@
-"""params.yaml parsing: typed values, and one clear message naming key and file for bad input."""
+"""params.yaml parsing: typed values, every key required, and one clear message naming key and file for bad
+input (from each command that reads it)."""
 
+import os
+import re
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -64,3 +69,48 @@ def test_a_missing_or_broken_file_is_named(tmp_path):
     broken.write_text("finetune: [unclosed")
     with pytest.raises(ConfigError, match="broken.yaml: not valid YAML"):
         load_params(broken)
+
+
+def without(data: dict, dotted: str) -> dict:
+    """A deep copy of `data` without the key `dotted` ("finetune.lam")."""
+    out = yaml.safe_load(yaml.safe_dump(data))
+    *parents, last = dotted.split(".")
+    node = out
+    for key in parents:
+        node = node[key]
+    del node[last]
+    return out
+
+
+@pytest.mark.parametrize("dotted,message", [
+    ("finetune.lam", "finetune.lam: missing key"),
+    ("shift", "shift: missing section"),
+    ("linetracking.styles", "linetracking.styles: missing key"),
+    ("seeds", "seeds: missing key"),
+])
+def test_every_section_and_key_is_required(tmp_path, dotted, message):
+    params = write(tmp_path, without(yaml.safe_load((ROOT / "params.yaml").read_text()), dotted))
+    expected = f"^{re.escape(str(params))}: {message}"
+    with pytest.raises(ConfigError, match=expected):
+        load_params(params)
+    with pytest.raises(ConfigError, match=expected):  # a profile does not fill it in
+        load_params(params, write(tmp_path, {"seeds": [0]}, "profile.yaml"))
+
+
+COMMANDS = {  # every command that reads params.yaml, each given a params file without finetune.lam
+    "stage": ["experiments/stage.py", "finetune", "--cell", "lru", "--seed", "0", "--params"],
+    "report": ["reports/make_report.py", "--out", "{tmp}/reports", "--params"],
+    "bayes": ["sweeps/bayes.py", "--trials", "1", "--params"],
+    "grid": ["sweeps/grid.py", "--params"],
+}
+
+
+@pytest.mark.parametrize("command", sorted(COMMANDS))
+def test_a_missing_key_stops_each_command_with_one_line(tmp_path, command):
+    params = write(tmp_path, without(yaml.safe_load((ROOT / "params.yaml").read_text()), "finetune.lam"))
+    argv = [a.format(tmp=tmp_path) for a in COMMANDS[command]]
+    result = subprocess.run([sys.executable, *argv, str(params)], cwd=ROOT, capture_output=True, text=True,
+                            env={**os.environ, "DVC_NO_ANALYTICS": "1"}, timeout=300)
+    assert result.returncode == 1, result.stderr
+    assert result.stderr.splitlines() == [f"error: {params}: finetune.lam: missing key (no defaults: the file "
+                                          "must write it down)"], result.stderr

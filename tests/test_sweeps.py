@@ -1,12 +1,16 @@
 """Optuna sweeps on real storage: a journal file with two worker processes, a PostgreSQL server that the
-test starts itself, and a diverging trial that fails while the study goes on."""
+test starts itself, a diverging trial that fails while the study goes on, a worker killed mid-trial whose
+trial fails and is retried, and missing checkpoints that stop a sweep before any worker starts."""
 
+import argparse
 import os
 import shutil
+import signal
 import socket
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 import optuna
@@ -123,3 +127,117 @@ def test_a_diverging_trial_fails_and_the_study_goes_on(tmp_path, checkpoints):
     trials = optuna.load_study(study_name="diverge", storage=storage).trials
     assert [t.state for t in trials] == [optuna.trial.TrialState.FAIL, optuna.trial.TrialState.COMPLETE], out
     assert trials[0].params["actor_lr"] == 1e30 and trials[1].value is not None
+
+
+def test_missing_checkpoints_stop_the_sweep_before_any_worker_starts(tmp_path):
+    import driver
+
+    journal, folder = tmp_path / "never.journal", tmp_path / "none"
+    cmd = [sys.executable, str(ROOT / "sweeps/bayes.py"), "--trials", "3", "--profile", "smoke", "--workers", "2",
+           "--checkpoints", str(folder), "--storage", str(journal)]
+    result = subprocess.run(cmd, env=sweep_env(tmp_path), capture_output=True, text=True, timeout=300)
+    assert result.returncode == 1 and not journal.exists()
+    assert result.stderr.splitlines() == [  # the smoke profile pretrains other models than params.yaml's
+        f"error: checkpoint(s) missing: {folder}/lru_0.eqx; make them with: python experiments/profile.py smoke "
+        f"&& dvc repro pretrain@lru-0 (it writes {ROOT}/checkpoints/pretrain/)"], result.stderr
+    assert driver.make_checkpoints_command("lru", [0, 3], None, True) == "dvc repro pretrain@lru-0 pretrain@lru-3"
+
+
+KILLED = 1  # the trial whose worker kills itself, mid-trial, on its first attempt
+
+
+def toy_worker(args, index, n_trials):
+    """A sweep worker with a trial of milliseconds; the process running trial KILLED dies by SIGKILL."""
+    import driver
+
+    def objective(trial):
+        x = trial.suggest_float("x", 0.0, 1.0)
+        trial.report(x, step=0)
+        if trial.number == KILLED:
+            os.kill(os.getpid(), signal.SIGKILL)
+        return x
+
+    study = optuna.load_study(study_name=args.study_name, storage=driver.storage(args.storage, args.study_name))
+    driver.optimize(study, objective, n_trials)
+
+
+def run_toy_sweep(tmp_path, monkeypatch, storage_url: str, trials: int = 4):
+    import driver
+
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{tmp_path / 'mlflow.db'}")
+    monkeypatch.setenv("DVC_ROOT", str(tmp_path))
+    args = argparse.Namespace(workers=2, study_name="toy", storage=storage_url)
+    optuna.create_study(study_name="toy", storage=driver.storage(storage_url, "toy"), direction="maximize")
+
+    def open_study(args):
+        return optuna.load_study(study_name=args.study_name, storage=driver.storage(args.storage, args.study_name))
+
+    driver.run_workers(toy_worker, args, open_study, lambda study: max(trials - driver.finished_trials(study), 0))
+    study = open_study(args)
+    assert driver.finished_trials(study) == trials
+    return study
+
+
+def assert_killed_trial_failed_and_retried(study, trials):
+    by_number = {t.number: t for t in study.get_trials()}
+    assert by_number[KILLED].state == optuna.trial.TrialState.FAIL
+    (retry,) = [t for t in by_number.values() if t.system_attrs.get("failed_trial") == KILLED]
+    assert retry.state == optuna.trial.TrialState.COMPLETE and retry.params == by_number[KILLED].params
+    states = sorted(t.state.name for t in by_number.values())
+    assert states == ["COMPLETE"] * trials + ["FAIL"], states
+
+
+def test_a_killed_worker_fails_its_trial_and_the_study_reaches_its_trial_count(tmp_path, monkeypatch, capfd):
+    study = run_toy_sweep(tmp_path, monkeypatch, str(tmp_path / "toy.journal"))
+    assert_killed_trial_failed_and_retried(study, 4)
+    out = capfd.readouterr().out
+    assert f"trial {KILLED}: FAIL, its worker" in out and "1 worker(s) killed" in out, out
+
+
+def test_a_killed_worker_on_postgresql(tmp_path, monkeypatch, postgres):
+    assert_killed_trial_failed_and_retried(run_toy_sweep(tmp_path, monkeypatch, postgres), 4)
+
+
+def test_rerunning_a_killed_sweep_recovers_its_trials(tmp_path, capsys):
+    import driver
+
+    storage = driver.storage(str(tmp_path / "dead.journal"), "dead")
+    study = optuna.create_study(study_name="dead", storage=storage)
+    dead = subprocess.Popen(["true"])
+    dead.wait()  # a pid that is gone
+    trial = study.ask()
+    trial.set_user_attr(driver.WORKER, {"host": socket.gethostname(), "pid": dead.pid})
+    alive = study.ask()
+    alive.set_user_attr(driver.WORKER, {"host": socket.gethostname(), "pid": os.getpid()})
+    elsewhere = study.ask()
+    elsewhere.set_user_attr(driver.WORKER, {"host": "another-machine", "pid": dead.pid})
+    driver.fail_dead_workers(optuna.load_study(study_name="dead", storage=storage))
+    states = [t.state.name for t in optuna.load_study(study_name="dead", storage=storage).trials]
+    assert states == ["FAIL", "RUNNING", "RUNNING", "WAITING"], states
+    assert "trial 0: FAIL, its worker" in capsys.readouterr().out
+
+
+@pytest.mark.slow
+def test_a_sweep_worker_killed_mid_trial(tmp_path, checkpoints):
+    """bayes.py with two workers on a journal; the test kills the worker of the first running trial."""
+    journal = tmp_path / "killed.journal"
+    cmd = [sys.executable, str(ROOT / "sweeps/bayes.py"), "--trials", "3", "--profile", "smoke", "--workers", "2",
+           "--checkpoints", str(checkpoints), "--storage", str(journal), "--study-name", "killed",
+           "--best-out", str(tmp_path / "best.yaml")]
+    sweep = subprocess.Popen(cmd, env=sweep_env(tmp_path), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    killed = None
+    while killed is None and sweep.poll() is None:
+        time.sleep(0.2)
+        if journal.exists():
+            study = optuna.load_study(study_name="killed", storage=optuna.storages.JournalStorage(
+                JournalFileBackend(str(journal))))
+            running = [t for t in study.get_trials(states=(optuna.trial.TrialState.RUNNING,)) if "worker" in t.user_attrs]
+            if running:
+                killed = running[0].number
+                os.kill(running[0].user_attrs["worker"]["pid"], signal.SIGKILL)
+    out, _ = sweep.communicate(timeout=900)
+    assert sweep.returncode == 0 and killed is not None, out[-3000:]
+    study = optuna.load_study(study_name="killed", storage=optuna.storages.JournalStorage(
+        JournalFileBackend(str(journal))))
+    states = {t.number: t.state.name for t in study.trials}
+    assert states[killed] == "FAIL" and sorted(states.values()) == ["COMPLETE"] * 3 + ["FAIL"], (states, out[-3000:])

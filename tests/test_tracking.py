@@ -1,0 +1,65 @@
+"""MLflow runs on a real SQLite store: the git commit and the DVC stage as tags, a timestamp per metric step."""
+
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+
+from rtrrl import tracking
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory):
+    """One SQLite store for the module (creating one costs ~5 s of schema migrations)."""
+    folder = tmp_path_factory.mktemp("mlflow")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{folder / 'mlflow.db'}")
+        mp.setenv("DVC_ROOT", str(ROOT))
+        mp.delenv("DVC_STAGE", raising=False)
+        import mlflow
+
+        yield mlflow.MlflowClient(tracking.tracking_uri())
+
+
+def logged_run(client, **metrics_kwargs):
+    with tracking.child_run("test", "g", "child") as run:
+        for step in range(5):
+            run.log_metrics({"x": float(step)}, step=step, **metrics_kwargs)
+    return client.get_run(run.run_id)
+
+
+def test_runs_carry_the_git_commit_and_the_dvc_stage(store, monkeypatch):
+    monkeypatch.setenv("DVC_STAGE", "pretrain@lru-0")
+    run = logged_run(store)
+    head = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
+    assert run.data.tags["mlflow.source.git.commit"] == head and len(head) == 40
+    assert run.data.tags["dvc.stage"] == "pretrain@lru-0"
+    parent = store.get_run(run.data.tags["mlflow.parentRunId"])
+    assert parent.data.tags["mlflow.source.git.commit"] == head
+
+
+def test_a_tree_that_is_no_git_checkout_logs_without_a_commit(store, monkeypatch, tmp_path):
+    monkeypatch.setenv("DVC_ROOT", str(tmp_path))  # the code's root, and not a git checkout
+    monkeypatch.setenv("GIT_CEILING_DIRECTORIES", str(tmp_path.parent))
+    run = logged_run(store)
+    assert "mlflow.source.git.commit" not in run.data.tags and "dvc.stage" not in run.data.tags
+    assert run.info.status == "FINISHED"
+
+
+def test_each_metric_step_keeps_its_own_timestamp(store, monkeypatch):
+    with monkeypatch.context() as frozen:
+        frozen.setattr(time, "time", lambda: 1.7e9)  # five steps within one millisecond
+        run = logged_run(store)
+    history = sorted(store.get_metric_history(run.info.run_id, "x"), key=lambda m: m.step)
+    stamps = [m.timestamp for m in history]
+    assert [m.step for m in history] == list(range(5)) and stamps == sorted(set(stamps)), stamps
+    t0 = time.time() - 3600
+    with tracking.child_run("test", "g", "explicit") as explicit:
+        for step in range(3):
+            explicit.log_metrics({"x": float(step), "y": 1.0}, step=step, timestamp=t0 + 60 * step)
+    for key in ("x", "y"):
+        history = sorted(store.get_metric_history(explicit.run_id, key), key=lambda m: m.step)
+        assert [m.timestamp for m in history] == [int(1000 * (t0 + 60 * s)) for s in range(3)]

@@ -21,7 +21,7 @@ pretrain:
   keep_best: true   # keep the epoch whose mode policy drives best on selection tracks 30001-30002
   select_from: 4    # (LineTracking: 2 laps on the squircle layout), scored from epoch 4, every 2 epochs
   select_every: 2
-  censor: false     # true: a pedal at rest is fitted as the event u <= 0 (censored), not the point u = 0
+  censor: [brake]   # action dimensions whose rest at the lower bound is fitted as the event u <= 0 (censored), not the point u = 0
 env:
   penalty_k: 0.1
   lap_steps: 1000

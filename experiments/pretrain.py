@@ -49,9 +49,10 @@ def add_bc_arguments(parser: argparse.ArgumentParser):
                    help="demonstrated a/m are clipped this far inside (−1, 1) before atanh (full steering lock)")
     g.add_argument("--shift", type=int, default=4,
                    help="augmentation: training windows of frames move by up to ± this many pixels (0: off)")
-    g.add_argument("--censor", action=argparse.BooleanOptionalAction, default=False,
-                   help="fit a demonstrated action at the environment's lower bound (a pedal at rest) as the event "
-                        "u ≤ atanh(low/m), a censored likelihood, instead of the point u = atanh(low/m)")
+    g.add_argument("--censor", nargs="*", default=["brake"], metavar="DIM",
+                   help="action dimensions (e.g. brake; CarRacing: steer gas brake) whose demonstrated value at the "
+                        "environment's lower bound (a pedal at rest) is fitted as the event u ≤ atanh(low/m), a "
+                        "censored likelihood, instead of the point u = atanh(low/m); `--censor` alone: none")
     g.add_argument("--carry-state", action=argparse.BooleanOptionalAction, default=True,
                    help="windows start from the state reached along the recording (else from zero)")
     g.add_argument("--keep-best", action=argparse.BooleanOptionalAction, default=True,
@@ -72,7 +73,7 @@ def bc_config(args) -> BCConfig:
                     val_fraction=args.val_fraction, rec_weight=args.rec_weight,
                     action_margin=args.action_margin, keep_best=args.keep_best, select_from=args.select_from,
                     select_every=args.select_every, shift=args.shift, carry_state=args.carry_state,
-                    censor_low=TASKS[args.task].action_low if args.censor else None)
+                    censor_low=TASKS[args.task].censor_low(args.censor))
 
 
 def selection_score(args, spec: ModelSpec):
@@ -105,6 +106,10 @@ def main(argv=None):
     add_model_arguments(parser)
     add_bc_arguments(parser)
     args = parser.parse_args(argv)
+    try:
+        TASKS[args.task].censor_low(args.censor)
+    except ValueError as err:
+        parser.error(f"--censor: {err}")
 
     try:
         episodes = TASKS[args.task].load_demos(args.demos)

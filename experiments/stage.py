@@ -159,7 +159,7 @@ def run_stage(args, p, group):
                 "--ctrnn-rule", m.ctrnn_rule, "--epochs", str(t.epochs), "--lr", str(t.lr), "--seq-len", str(t.seq_len),
                 "--batch-size", str(t.batch_size), "--rec-weight", str(t.rec_weight), "--val-fraction", str(t.val_fraction),
                 "--shift", str(t.shift), "--keep-best" if t.keep_best else "--no-keep-best",
-                "--censor" if t.censor else "--no-censor",
+                "--censor", *t.censor,
                 "--select-from", str(t.select_from), "--select-every", str(t.select_every),
             ])
             for row in json.loads(hist.read_text()):

@@ -58,7 +58,7 @@ class PretrainConfig:
     val_fraction: float = num(0.1, ge=0, le=0.9)
     shift: int = num(4, ge=0)  # augmentation: ± pixels per window (frames only)
     keep_best: bool = True  # keep the epoch whose mode policy drives best on the selection tracks / layout
-    censor: bool = False  # actions at the environment's lower bound are fitted as the event u ≤ atanh(low/m)
+    censor: list[str] = field(default_factory=lambda: ["brake"])  # action dimensions whose rest at the lower bound is fitted as u ≤ atanh(low/m)
     select_from: int = num(4, ge=1)
     select_every: int = num(2, ge=1)
 

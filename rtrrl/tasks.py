@@ -23,6 +23,7 @@ from rtrrl.policy import action_scale
 @dataclass(frozen=True)
 class Task:
     name: str
+    action_names: tuple[str, ...]
     action_low: tuple[float, ...]
     action_high: tuple[float, ...]
     obs_max: float  # integer observations are divided by this
@@ -35,6 +36,17 @@ class Task:
     def action_scale(self) -> tuple[float, ...]:
         return action_scale(self.action_low, self.action_high)
 
+    def censor_low(self, names) -> tuple[float, ...] | None:
+        """Behaviour cloning's censoring bounds (`BCConfig.censor_low`) for the named action dimensions: their
+        environment's lower bound, −m (never censored) for the others; None when no dimension is named."""
+        unknown = sorted(set(names) - set(self.action_names))
+        if unknown:
+            raise ValueError(f"unknown {self.name} action dimension(s) {unknown}: choose from {list(self.action_names)}")
+        if not names:
+            return None
+        return tuple(low if name in names else -m
+                     for name, low, m in zip(self.action_names, self.action_low, self.action_scale))
+
 
 def _carracing_demos(folder: Path):
     return [(e.obs, e.action) for e in carracing_demos.load_directory(folder)]
@@ -42,12 +54,12 @@ def _carracing_demos(folder: Path):
 
 TASKS = {
     "carracing": Task(
-        "carracing", carracing.ACTION_LOW, carracing.ACTION_HIGH, 255.0, _carracing_demos,
+        "carracing", carracing.ACTION_NAMES, carracing.ACTION_LOW, carracing.ACTION_HIGH, 255.0, _carracing_demos,
         carracing.trajectory_point, ("reward_standard", "centre_distance", "steering_shifted"),
         carracing.trace_summary,
     ),
     "linetracking": Task(
-        "linetracking", line_tracking.ACTION_LOW, line_tracking.ACTION_HIGH, 1.0, mmdvs.load_dataset,
+        "linetracking", line_tracking.ACTION_NAMES, line_tracking.ACTION_LOW, line_tracking.ACTION_HIGH, 1.0, mmdvs.load_dataset,
         line_tracking.trajectory_point,
         ("intervention", "distance", "steering_shifted", "r_distance", "r_heading", "r_steer_rate", "r_speed"),
         line_tracking.trace_summary,

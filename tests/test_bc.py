@@ -5,8 +5,10 @@ from dataclasses import replace
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from rtrrl.networks import RecurrentNet
+from rtrrl.tasks import TASKS
 from rtrrl.policy import TanhGaussian
 from rtrrl.train.bc import BCConfig, BCModel, actions_to_u, bc_targets, recording_states, train_bc, window_loss, windows
 
@@ -51,7 +53,7 @@ def test_keep_best_returns_the_epoch_with_the_lowest_validation_loss():
 PEDAL_BOX = ((-1.0, 0.0, 0.0), (1.0, 1.0, 1.0))  # CarRacing's: steer, gas, brake
 
 
-def fit_pedal_demos(censor: bool):
+def fit_pedal_demos(censor: tuple[str, ...] = ()):
     """BC on demos whose gas is exactly 0 in 57 % of the frames, at random (as the old scripted CarRacing
     driver's), brake never pressed; returns (policy, head outputs z along the first demo, all actions)."""
     rng = np.random.default_rng(0)
@@ -64,7 +66,7 @@ def fit_pedal_demos(censor: bool):
     policy = TanhGaussian.for_box(*PEDAL_BOX)
     actor = RecurrentNet.build("lru", 3, 16, 6, key=jax.random.PRNGKey(0), readout_scale=0.1)
     config = BCConfig(epochs=60, lr=1e-2, seq_len=32, batch_size=4, val_fraction=0.0,
-                      censor_low=PEDAL_BOX[0] if censor else None)
+                      censor_low=TASKS["carracing"].censor_low(censor))
     model, _ = train_bc(BCModel(actor), policy, demos, config, key=jax.random.PRNGKey(1))
     _, zs = jax.lax.scan(lambda s, x: model.actor.step(s, x), model.actor.cell.init_state(), jnp.asarray(demos[0][0]))
     return policy, zs, demos
@@ -74,7 +76,7 @@ def test_a_pedal_at_rest_in_most_frames_gives_a_mode_near_the_demonstrated_mean(
     """Squashed onto the environment's [0, 1] box, a pedal at rest (0) is the boundary: atanh sends it to −∞
     (the margin), the fit drags μ far below the box and the mode barely presses the pedal. On the symmetric
     box a pedal at rest is u = 0."""
-    policy, zs, demos = fit_pedal_demos(censor=False)
+    policy, zs, demos = fit_pedal_demos()
     modes = np.asarray(jax.vmap(policy.mode)(zs))
     demonstrated = np.concatenate([a for _, a in demos])
     assert abs(modes[:, 1].mean() - demonstrated[:, 1].mean()) < 0.05, (modes[:, 1].mean(), demonstrated[:, 1].mean())
@@ -93,12 +95,32 @@ def test_censored_bc_rests_the_pedals_the_demonstrator_rested_in_the_sampled_pol
     """A pedal at rest is every u ≤ 0 to the environment. Fitted as the point u = 0, half the samples press
     the never-pressed brake (the sampled clone brakes all the time); fitted as the event u ≤ 0 (censored),
     the samples press it rarely, and the sampled gas keeps the demonstrated mean."""
-    demonstrated = np.concatenate([a for _, a in fit_pedal_demos(censor=True)[2]])
-    plain = applied_samples(*fit_pedal_demos(censor=False)[:2])
-    censored = applied_samples(*fit_pedal_demos(censor=True)[:2])
+    demonstrated = np.concatenate([a for _, a in fit_pedal_demos()[2]])
+    plain = applied_samples(*fit_pedal_demos()[:2])
+    censored = applied_samples(*fit_pedal_demos(("gas", "brake"))[:2])
     assert np.mean(plain[:, 2] > 0) > 0.3, np.mean(plain[:, 2] > 0)  # the failure that this option fixes
     assert np.mean(censored[:, 2] > 0) < 0.05, np.mean(censored[:, 2] > 0)
     assert abs(censored[:, 1].mean() - demonstrated[:, 1].mean()) < 0.05, (censored[:, 1].mean(), demonstrated[:, 1].mean())
+
+
+def test_censoring_only_the_brake_rests_it_and_keeps_the_gas_mode_at_the_demonstrated_mean():
+    """A gas at rest in 57 % of the frames, censored, moves the mode's gas to the median (0: the mode never
+    accelerates); censoring only the never-pressed brake rests the brake in the samples and leaves the gas's
+    mode at the demonstrated mean."""
+    demonstrated = np.concatenate([a for _, a in fit_pedal_demos()[2]])
+    policy, zs, _ = fit_pedal_demos(("brake",))
+    modes = np.asarray(jax.vmap(policy.mode)(zs))
+    both = np.asarray(jax.vmap(policy.mode)(fit_pedal_demos(("gas", "brake"))[1]))
+    assert np.clip(both[:, 1], 0, 1).mean() < 0.5 * demonstrated[:, 1].mean()  # what censoring the gas does
+    assert abs(modes[:, 1].mean() - demonstrated[:, 1].mean()) < 0.05, (modes[:, 1].mean(), demonstrated[:, 1].mean())
+    assert np.mean(applied_samples(policy, zs)[:, 2] > 0) < 0.05
+
+
+def test_censoring_names_the_dimensions_of_the_task():
+    assert TASKS["carracing"].censor_low(()) is None
+    assert TASKS["carracing"].censor_low(("brake",)) == (-1.0, -1.0, 0.0)
+    with pytest.raises(ValueError, match=r"unknown carracing action dimension\(s\) \['throttle'\].*'gas'"):
+        TASKS["carracing"].censor_low(("throttle",))
 
 
 def test_a_shifted_window_is_one_translation_of_all_its_frames():

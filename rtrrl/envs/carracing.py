@@ -29,6 +29,7 @@ FINETUNE_SEED = 20_000
 SELECT_SEEDS = (30_001, 30_002)
 ACTION_LOW = (-1.0, 0.0, 0.0)  # steer, gas, brake: the environment's box (the policy's is [−1, 1]³)
 ACTION_HIGH = (1.0, 1.0, 1.0)
+ACTION_NAMES = ("steer", "gas", "brake")
 
 
 def track_keypoints(env: gym.Env) -> np.ndarray:

@@ -36,6 +36,7 @@ from rtrrl.geometry import ClosedPolyline, LapCounter, wrap_angle
 
 ACTION_LOW = (-1.0, 0.0, 0.0)  # steer, throttle, brake (the dataset's three actions)
 ACTION_HIGH = (1.0, 1.0, 1.0)
+ACTION_NAMES = ("steer", "throttle", "brake")
 FRAME_SHAPE = (64, 128)  # event frame height, width
 
 

@@ -163,7 +163,8 @@ def run_stage(args, p, group):
                 "--select-from", str(t.select_from), "--select-every", str(t.select_every),
             ])
             for row in json.loads(hist.read_text()):
-                run.log_metrics({k: v for k, v in row.items() if k not in ("epoch", "best")}, step=row["epoch"])
+                run.log_metrics({k: v for k, v in row.items() if k not in ("epoch", "best", "time")}, step=row["epoch"],
+                                timestamp=row["time"])
             run.log_artifact(out, "checkpoint")
     elif args.stage == "evaluate":
         out = path(task, "eval", model=args.model, cell=cell, seed=seed)
@@ -182,7 +183,8 @@ def run_stage(args, p, group):
             finetune_cmd.main(finetune_argv(p, cell, seed, args.stage, task))
             summary = json.loads(path(task, "finetune_metrics", stage=args.stage, cell=cell, seed=seed).read_text())
             for lap in summary["laps"]:
-                run.log_metrics({k: float(v) for k, v in lap.items() if k != "lap"}, step=lap["lap"])
+                run.log_metrics({k: float(v) for k, v in lap.items() if k not in ("lap", "time")}, step=lap["lap"],
+                                timestamp=lap["time"])
             run.log_artifact(folder / "laps.jsonl")
             for log in sorted(folder.glob("log*.mcap")):
                 run.log_artifact(log, "mcap")

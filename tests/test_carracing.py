@@ -166,7 +166,8 @@ def test_pipeline_demos_pretrain_evaluate_finetune_resume(tmp_path):
     untimed = lambda folder: [{k: v for k, v in json.loads(line).items() if not k.endswith("_seconds")}
                               for line in (folder / "laps.jsonl").read_text().splitlines()]
     straight, resumed = untimed(tmp_path / "ppo_straight"), untimed(tmp_path / "ppo")
-    assert [lap["lap"] for lap in resumed] == [0, 1, 2] and resumed == straight
+    untimed = lambda laps: [{k: v for k, v in lap.items() if k != "time"} for lap in laps]  # when each lap ended
+    assert [lap["lap"] for lap in resumed] == [0, 1, 2] and untimed(resumed) == untimed(straight)
     assert all(np.isfinite(lap["mean_value_loss"]) and lap["skipped_updates"] == 0 for lap in resumed)
     leaves = lambda folder: jax.tree.leaves(load_model(folder / "actor.eqx")[1].actor)
     assert all(np.array_equal(a, b) for a, b in zip(leaves(tmp_path / "ppo_straight"), leaves(tmp_path / "ppo")))

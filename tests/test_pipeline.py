@@ -1,5 +1,6 @@
 """The smoke pipeline end to end: `dvc repro` in a fresh clone, then the report and the MLflow runs."""
 
+import json
 import os
 import subprocess
 import sys
@@ -65,5 +66,10 @@ def test_smoke_pipeline_with_dvc_repro_in_a_clone(tmp_path):
     artifacts = {a.path for a in client.list_artifacts(lt.info.run_id, "mcap")}
     assert artifacts == {"mcap/log.mcap"}
     finetune = [r for r in children if parents[r.data.tags["mlflow.parentRunId"]] == "finetune"][0]
-    assert [m.step for m in client.get_metric_history(finetune.info.run_id, "return")] == [0, 1]  # per lap
+    laps = sorted(client.get_metric_history(finetune.info.run_id, "return"), key=lambda m: m.step)
+    assert [m.step for m in laps] == [0, 1]  # per lap, stamped when the lap ended (not when the stage logged it)
+    tags = finetune.data.tags
+    summary = json.loads((clone / f"metrics/finetune/{tags['cell']}_{tags['seed']}.json").read_text())
+    ended = [lap["time"] for lap in summary["laps"]]
+    assert [m.timestamp for m in laps] == [int(t * 1000) for t in ended] and ended[0] < ended[1]
     assert finetune.data.params["finetune.laps"] == "2"

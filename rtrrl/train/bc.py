@@ -30,6 +30,7 @@ policy rests its pedals as the demonstrator did, instead of pressing them half t
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from typing import Callable, Sequence
 
@@ -241,7 +242,7 @@ def train_bc(
             model, opt_state, loss, _ = train_step(model, opt_state, jnp.asarray(obs_tr[idx]), jnp.asarray(targets_tr[idx]),
                                                    state0, jax.random.fold_in(k_shift, start))
             train_losses.append(float(loss))
-        row = {"epoch": epoch, "train_loss": float(np.mean(train_losses))}
+        row = {"epoch": epoch, "train_loss": float(np.mean(train_losses)), "time": time.time()}
         if val is not None:
             loss, (nll, rec) = evaluate(model, jnp.asarray(val[0]), jnp.asarray(val[1]), start_states(model, val[2]))
             row |= {"val_loss": float(loss), "val_nll": float(nll), "val_rec": float(rec)}

@@ -16,6 +16,7 @@ is driven again from its start.
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 from typing import Callable
 
@@ -136,7 +137,7 @@ class LapRun:
         self.env_steps += summary["steps"]
         if trace and self.summarise_trace is not None:
             summary = {**summary, **self.summarise_trace(np.asarray(trace))}
-        self.summaries.append({"lap": lap, **summary})
+        self.summaries.append({"lap": lap, **summary, "time": time.time()})  # when the lap ended (epoch seconds)
         if trace:
             self.traces[f"lap_{lap:03d}"] = np.asarray(trace, np.float32)
         self.store.save(self.summaries, self.traces, buffers, self.env_steps)

@@ -23,7 +23,7 @@ from rtrrl.data.checked_npz import DemoFormatError
 from rtrrl.tasks import TASKS
 from rtrrl.envs.carracing import SELECT_SEEDS, make_carracing
 from rtrrl.envs.line_tracking import LineTrackingConfig, make_linetracking
-from rtrrl.train.bc import BCConfig, train_bc
+from rtrrl.train.bc import BCConfig, DemosTooShort, train_bc
 from rtrrl.train.evaluate import closed_loop_score
 
 
@@ -125,11 +125,17 @@ def main(argv=None):
         bar.set_postfix(train=f"{row['train_loss']:.3f}", val=f"{row.get('val_loss', float('nan')):.3f}")
 
     score, env = selection_score(args, spec)
-    model, history = train_bc(spec.build(key_model), spec.policy, episodes, config,
-                              key=key_train, on_epoch=on_epoch, score=score)
-    bar.close()
-    if env is not None:
-        env.close()
+    try:
+        model, history = train_bc(spec.build(key_model), spec.policy, episodes, config,
+                                  key=key_train, on_epoch=on_epoch, score=score)
+    except DemosTooShort as err:
+        bar.leave = False  # the error is the only line left
+        bar.close()
+        parser.exit(1, f"{parser.prog}: {args.demos}: {err}\n")
+    finally:
+        bar.close()
+        if env is not None:
+            env.close()
     meta = {"stage": "pretrain", "seed": args.seed, "demos": str(args.demos), "history": history,
             "bc": config.__dict__}
     save_model(args.out, spec, model, meta)

@@ -211,6 +211,17 @@ def test_pretrain_stops_on_a_bad_demo_file_with_one_line_and_exit_code_1(tmp_pat
     assert re.fullmatch(rf"\S+: {re.escape(str(bad))}: field '{field}' [^\n]+\n", err), err  # prog: file: field …
 
 
+def test_pretrain_stops_on_demonstrations_shorter_than_a_window_with_one_line(tmp_path, capsys):
+    for t in range(6):
+        real_frame(tmp_path / f"{t:06d}.npz", np.zeros((64, 128, 2), np.uint8), action=(0.0,))
+    with pytest.raises(SystemExit) as exit_:
+        pretrain_cmd.main(["--task", "linetracking", "--demos", str(tmp_path), "--cell", "lru", "--seq-len", "8",
+                           "--out", str(tmp_path / "m.eqx")])
+    err = capsys.readouterr().err
+    assert exit_.value.code == 1 and err.count("\n") == 1 and "Traceback" not in err
+    assert f"{tmp_path}: no training window of seq_len 8 frames: the longest of 1 demonstration(s) has 6 frames" in err
+
+
 def test_a_fake_mmdvs_lf_recording_in_the_real_layout_pretrains(tmp_path):
     """A flat folder of 128 × 256 float time surfaces with (H, W, 1) masks and steering-only actions."""
     rng = np.random.default_rng(3)

@@ -44,6 +44,10 @@ from rtrrl.networks import RecurrentNet
 from rtrrl.policy import TanhGaussian
 
 
+class DemosTooShort(ValueError):
+    """The demonstrations hold no training window of `seq_len` frames."""
+
+
 @dataclass(frozen=True)
 class BCConfig:
     epochs: int = 20
@@ -202,7 +206,10 @@ def train_bc(
     episodes = [(np.asarray(o), bc_targets(policy, a, config.action_margin, config.censor_low)) for o, a in episodes]
     (obs_tr, targets_tr, starts_tr), val = windows(episodes, config.seq_len, config.val_fraction)
     if len(obs_tr) == 0:
-        raise ValueError(f"no training window of {config.seq_len} frames: demonstrations are too short")
+        longest = max(len(o) for o, _ in episodes)
+        raise DemosTooShort(f"no training window of seq_len {config.seq_len} frames: the longest of "
+                            f"{len(episodes)} demonstration(s) has {longest} frames, "
+                            f"{1.0 - config.val_fraction:.0%} of them train")
     optimizer = optax.adam(config.lr)
     opt_state = optimizer.init(eqx.filter(model, eqx.is_inexact_array))
 

@@ -27,6 +27,7 @@ env:
   lap_steps: 1000
   eval_tracks: [10001, 10002, 10003]
   finetune_track: 20000
+  renderer: fast     # CarRacing: fast (rtrrl.envs.fast_carracing, byte-identical frames, ~3x faster steps) or stock (gymnasium)
 finetune:         # the paper's RTRRL table
   laps: 10
   gamma: 0.99

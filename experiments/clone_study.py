@@ -39,7 +39,7 @@ def record_demos(folder: Path, episodes: int, frames: int, driver_seed: int) -> 
                 "--seed", str(driver_seed)])
 
 
-RESUMABLE = ("cells", "seeds", "jobs", "out")  # may change between invocations of one study
+RESUMABLE = ("cells", "seeds", "jobs", "out", "renderer")  # may change between invocations of one study (same frames)
 
 
 def study_settings(args: argparse.Namespace) -> dict:
@@ -128,7 +128,7 @@ def run_one(cell: str, seed: int, args: argparse.Namespace) -> dict:
     trained = time.perf_counter()
     save_model(args.out / "checkpoints" / f"{cell}_{seed}.eqx", spec, model, {"stage": "clone_study", "seed": seed,
                                                                                 "history": history})
-    env = make_carracing(args.penalty_k)
+    env = make_carracing(args.penalty_k, renderer=args.renderer)
     common = dict(encode=model.encode, record=trajectory_point)
     mode = evaluate(env, model.actor, spec.policy, args.tracks, **common)
     sampled = evaluate(env, model.actor, spec.policy, args.tracks, sample_key=jax.random.PRNGKey(1000 + seed), **common)

@@ -8,7 +8,7 @@ from pathlib import Path
 
 from rtrrl.agent import AgentConfig
 from rtrrl.config import FinetuneConfig
-from rtrrl.envs.carracing import make_carracing
+from rtrrl.envs.carracing import add_renderer_argument, make_carracing
 from rtrrl.envs.line_tracking import LAYOUTS, LineTrackingConfig, SunConfig, make_linetracking
 from rtrrl.logs.writer import McapRecorder
 from rtrrl.tasks import TASKS
@@ -78,6 +78,7 @@ def add_task_arguments(parser: argparse.ArgumentParser, *, shift: bool = False):
     cr = parser.add_argument_group("CarRacing")
     cr.add_argument("--penalty-k", type=float, default=0.1, help="centreline penalty factor k")
     cr.add_argument("--lap-steps", type=int, default=1000, help="step limit of one lap (episode)")
+    add_renderer_argument(cr)
     lt = parser.add_argument_group("LineTracking")
     lt.add_argument("--layout", choices=sorted(LAYOUTS), default="oval", help="line layout")
     lt.add_argument("--d-max", type=float, default=0.35, help="operator intervention distance (m)")
@@ -95,7 +96,8 @@ def make_env(args, *, log: Path | None = None, run: dict | None = None):
     """The task's environment from `add_task_arguments`' values; LineTracking runs log to the MCAP file `log`."""
     delta, after = getattr(args, "shift_delta", 0.0), getattr(args, "shift_after", 0)
     if args.task == "carracing":
-        return make_carracing(args.penalty_k, shift_delta=delta, shift_after_steps=after, max_episode_steps=args.lap_steps)
+        return make_carracing(args.penalty_k, shift_delta=delta, shift_after_steps=after, max_episode_steps=args.lap_steps,
+                              renderer=args.renderer)
     config = LineTrackingConfig(layout=args.layout, d_max=args.d_max, max_lap_steps=args.max_lap_steps,
                                 sun=SunConfig(enabled=args.sun))
     env = make_linetracking(config, shift_rad=delta, shift_after_steps=after)

@@ -21,7 +21,7 @@ from tqdm import tqdm
 
 from rtrrl.data.carracing_demos import Episode, save_episode
 from rtrrl.data.mmdvs import write_frame, write_session_info
-from rtrrl.envs.carracing import DEMO_SEEDS, make_carracing
+from rtrrl.envs.carracing import DEMO_SEEDS, add_renderer_argument, make_carracing
 from rtrrl.envs.drivers import AverageHumanDriver, KeyboardDriver
 from rtrrl.envs.line_drivers import STYLES, make_driver
 from rtrrl.envs.line_tracking import LAYOUTS, LineTracking, LineTrackingConfig
@@ -91,6 +91,7 @@ def main(argv=None):
     parser.add_argument("--driver", choices=["scripted", "human"], default="scripted")
     parser.add_argument("--first-track", type=int, default=0, help="index into the demo track seeds")
     parser.add_argument("--seed", type=int, default=0, help="seed of the scripted driver's noise")
+    add_renderer_argument(parser)
     lt = parser.add_argument_group("LineTracking")
     lt.add_argument("--styles", nargs="+", choices=sorted(STYLES), default=sorted(STYLES), help="driver styles, cycled")
     lt.add_argument("--layouts", nargs="+", choices=sorted(LAYOUTS), default=sorted(LAYOUTS), help="layouts, cycled")
@@ -104,7 +105,7 @@ def main(argv=None):
         parser.error(f"--first-track must leave {args.episodes} demo tracks (0..{len(DEMO_SEEDS) - 1})")
 
     human = args.driver == "human"
-    env = make_carracing(scale=False, render_mode="human" if human else None)
+    env = make_carracing(scale=False, render_mode="human" if human else None, renderer=args.renderer)
     summary = []
     for i in tqdm(range(args.episodes), desc="demos", unit="episode"):
         driver = KeyboardDriver() if human else AverageHumanDriver(seed=args.seed + i)

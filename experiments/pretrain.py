@@ -21,7 +21,7 @@ from rtrrl.cells import CELLS
 from rtrrl.checkpoint import ModelSpec, save_model
 from rtrrl.data.checked_npz import DemoFormatError
 from rtrrl.tasks import TASKS
-from rtrrl.envs.carracing import SELECT_SEEDS, make_carracing
+from rtrrl.envs.carracing import SELECT_SEEDS, add_renderer_argument, make_carracing
 from rtrrl.envs.line_tracking import LineTrackingConfig, make_linetracking
 from rtrrl.train.bc import BCConfig, DemosTooShort, train_bc
 from rtrrl.train.evaluate import closed_loop_score
@@ -62,6 +62,7 @@ def add_bc_arguments(parser: argparse.ArgumentParser):
                         "LineTracking: --select-laps laps), or the validation loss")
     g.add_argument("--select-tracks", type=int, nargs="+", default=list(SELECT_SEEDS),
                    help="CarRacing track seeds for the closed-loop selection (not the evaluation tracks)")
+    add_renderer_argument(g)  # of the CarRacing selection tracks
     g.add_argument("--select-laps", type=int, default=2,
                    help=f"LineTracking: laps on the {SELECT_LAYOUT!r} layout (not the evaluation's) for the selection")
     g.add_argument("--select-from", type=int, default=4, help="score from this epoch on (1-based) ...")
@@ -81,7 +82,7 @@ def selection_score(args, spec: ModelSpec):
     if not (args.keep_best and args.select_by == "driving"):
         return None, None
     if args.task == "carracing":
-        env, seeds = make_carracing(), args.select_tracks
+        env, seeds = make_carracing(renderer=args.renderer), args.select_tracks
     else:
         env = make_linetracking(LineTrackingConfig(layout=SELECT_LAYOUT))
         seeds = [0] + [None] * (args.select_laps - 1)

@@ -68,7 +68,8 @@ def group_of(params_file: Path) -> str:
 
 def env_argv(p, task: str) -> list[str]:
     if task == "carracing":
-        return ["--task", task, "--penalty-k", str(p.env.penalty_k), "--lap-steps", str(p.env.lap_steps)]
+        return ["--task", task, "--penalty-k", str(p.env.penalty_k), "--lap-steps", str(p.env.lap_steps),
+                "--renderer", p.env.renderer]
     lt = p.linetracking
     return ["--task", task, "--layout", lt.layout, "--d-max", str(lt.d_max), "--max-lap-steps", str(lt.max_lap_steps),
             "--event-frame-every", str(lt.event_frame_every)]
@@ -117,7 +118,7 @@ def demos_argv(p, task: str) -> list[str]:
     out = str(path(task, "demos"))
     if task == "carracing":
         return ["--out", out, "--episodes", str(p.demos.episodes), "--frames", str(p.demos.frames),
-                "--seed", str(p.demos.driver_seed)]
+                "--seed", str(p.demos.driver_seed), "--renderer", p.env.renderer]
     lt = p.linetracking
     return ["--task", task, "--out", out, "--episodes", str(lt.sessions), "--frames", str(lt.frames),
             "--seed", str(p.demos.driver_seed), "--styles", *lt.styles, "--layouts", *lt.demo_layouts,
@@ -161,6 +162,7 @@ def run_stage(args, p, group):
                 "--shift", str(t.shift), "--keep-best" if t.keep_best else "--no-keep-best",
                 "--censor", *t.censor,
                 "--select-from", str(t.select_from), "--select-every", str(t.select_every),
+                "--renderer", p.env.renderer,
             ])
             for row in json.loads(hist.read_text()):
                 run.log_metrics({k: v for k, v in row.items() if k not in ("epoch", "best", "time")}, step=row["epoch"],

@@ -69,6 +69,7 @@ class EnvConfig:
     lap_steps: int = num(1000, ge=1)
     eval_tracks: list[int] = field(default_factory=lambda: [10001, 10002, 10003])
     finetune_track: int = 20000
+    renderer: Literal["fast", "stock"] = "fast"  # rtrrl's byte-identical, faster CarRacing, or gymnasium's
 
 
 @dataclass(frozen=True)

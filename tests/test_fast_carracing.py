@@ -2,6 +2,7 @@
 terminations and infos, under the scripted driver, a random policy and the rarely taken render paths."""
 
 import math
+from dataclasses import replace
 
 import gymnasium as gym
 import numpy as np
@@ -125,3 +126,23 @@ def test_make_carracing_builds_the_chosen_renderer_and_rejects_others():
     assert fast.spec.max_episode_steps == gym.spec("CarRacing-v3").max_episode_steps
     with pytest.raises(ValueError, match="renderer"):
         make_carracing(renderer="bogus")
+
+
+def test_every_command_that_makes_a_carracing_takes_the_renderer_from_params_or_its_flag():
+    """`env.renderer` in params.yaml reaches the commands as --renderer; fast is the default everywhere."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
+    import common
+    import stage
+    from rtrrl.config import Params
+
+    parser = __import__("argparse").ArgumentParser()
+    common.add_task_arguments(parser)
+    assert type(common.make_env(parser.parse_args([])).unwrapped) is FastCarRacing
+    assert type(common.make_env(parser.parse_args(["--renderer", "stock"])).unwrapped) is CarRacing
+    p = Params()
+    stock = replace(p, env=replace(p.env, renderer="stock"))
+    for argv in (stage.env_argv(stock, "carracing"), stage.demos_argv(stock, "carracing")):
+        assert argv[argv.index("--renderer") + 1] == "stock"

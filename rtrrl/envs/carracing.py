@@ -76,6 +76,16 @@ class ScaleObservation(gym.ObservationWrapper):
         return np.asarray(obs, np.float32) / 255.0
 
 
+RENDERERS = ("fast", "stock")  # rtrrl.envs.fast_carracing (the same frames, ≈ 3× faster steps) or gymnasium's own
+
+
+def add_renderer_argument(parser):
+    """--renderer, for every command that makes a CarRacing."""
+    parser.add_argument("--renderer", choices=RENDERERS, default="fast",
+                        help="CarRacing renderer: 'fast' (ours: byte-identical frames, ≈ 3× faster steps) or "
+                             "'stock' (gymnasium's CarRacing-v3)")
+
+
 def make_carracing(
     penalty_k: float = 0.1,
     *,
@@ -86,7 +96,7 @@ def make_carracing(
     max_episode_steps: int = 1000,
     renderer: str = "fast",
 ) -> gym.Env:
-    if renderer not in ("fast", "stock"):
+    if renderer not in RENDERERS:
         raise ValueError(f"renderer must be 'fast' (rtrrl.envs.fast_carracing) or 'stock', got {renderer!r}")
     if renderer == "fast":  # the same frames, ≈ 3× faster steps; importing registers the id
         from rtrrl.envs.fast_carracing import FAST_CARRACING_ID as env_id

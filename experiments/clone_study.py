@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pretrain import add_bc_arguments, add_model_arguments, bc_config, model_spec, selection_score
+from pretrain import add_bc_arguments, add_model_arguments, bc_config, check_censor, model_spec, selection_score
 
 from rtrrl.cells import CELLS
 from rtrrl.envs.carracing import EVAL_SEEDS
@@ -201,7 +201,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None):
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    check_censor(parser, "carracing", args.censor)
 
     started = time.perf_counter()
     check_resumable(args.out, study_settings(args))

@@ -77,6 +77,14 @@ def bc_config(args) -> BCConfig:
                     censor_low=TASKS[args.task].censor_low(args.censor))
 
 
+def check_censor(parser: argparse.ArgumentParser, task: str, names: list[str]):
+    """A usage error naming --censor for an action dimension that `task` does not have."""
+    try:
+        TASKS[task].censor_low(names)
+    except ValueError as err:
+        parser.error(f"--censor: {err}")
+
+
 def selection_score(args, spec: ModelSpec):
     """The closed-loop score of `--keep-best --select-by driving` (None otherwise), and the env to close after."""
     if not (args.keep_best and args.select_by == "driving"):
@@ -107,10 +115,7 @@ def main(argv=None):
     add_model_arguments(parser)
     add_bc_arguments(parser)
     args = parser.parse_args(argv)
-    try:
-        TASKS[args.task].censor_low(args.censor)
-    except ValueError as err:
-        parser.error(f"--censor: {err}")
+    check_censor(parser, args.task, args.censor)
 
     try:
         episodes = TASKS[args.task].load_demos(args.demos)
@@ -130,8 +135,8 @@ def main(argv=None):
         model, history = train_bc(spec.build(key_model), spec.policy, episodes, config,
                                   key=key_train, on_epoch=on_epoch, score=score)
     except DemosTooShort as err:
-        bar.leave = False  # the error is the only line left
-        bar.close()
+        bar.leave = False  # `finally` closes the bar without leaving its line ...
+        bar.clear()  # ... and the error, printed now, is the only line left
         parser.exit(1, f"{parser.prog}: {args.demos}: {err}\n")
     finally:
         bar.close()

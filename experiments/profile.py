@@ -14,7 +14,7 @@ from pathlib import Path
 
 import yaml
 
-from rtrrl.config import ConfigError, load_params, merge, read_yaml
+from rtrrl.config import ConfigError, load_params, params_to_dict
 
 PROFILES = Path(__file__).resolve().parent / "profiles"
 
@@ -29,12 +29,11 @@ def main(argv=None):
     paper = PROFILES / "paper.yaml"
     overrides = None if args.profile == "paper" else source
     try:
-        load_params(paper, overrides)  # an error names the file at fault: paper.yaml or the profile
-        data = read_yaml(paper) if overrides is None else merge(read_yaml(paper), read_yaml(overrides))
+        params = load_params(paper, overrides)  # an error names the file at fault: paper.yaml or the profile
     except ConfigError as err:
         sys.exit(f"error: {err}")
     header = f"# Profile '{args.profile}', written by experiments/profile.py from experiments/profiles/.\n"
-    args.out.write_text(header + yaml.safe_dump(data, sort_keys=False))
+    args.out.write_text(header + yaml.safe_dump(params_to_dict(params), sort_keys=False))
     print(f"wrote {args.out} (profile {args.profile})")
 
 

@@ -1,7 +1,8 @@
 """Typed experiment configuration: params.yaml (the paper profile) + an optional override profile.
 
 `load_params(path, profile=None)` parses YAML into frozen dataclasses and stops at the first problem with
-one message naming the key and the file: an unknown or missing key, a wrong type, or a value out of range.
+one message naming the key and the file: an unknown or missing key, a wrong type, a value out of range, or a
+name that does not exist (a cell type, an action dimension of `pretrain.censor`).
 The base file names every section and key (the dataclass defaults serve code that builds configs directly);
 a profile overrides some of them.
 """
@@ -20,6 +21,7 @@ import yaml
 from rtrrl.agent import AgentConfig
 from rtrrl.cells import CELLS
 from rtrrl.optim import Schedule
+from rtrrl.tasks import TASKS
 
 
 class ConfigError(ValueError):
@@ -162,6 +164,11 @@ class Params:
             unknown = [c for c in cells if c not in CELLS]
             if unknown:
                 raise ConfigError(f"{key}: unknown cell type(s) {unknown}; choose from {sorted(CELLS)}")
+        for task in TASKS.values():  # both tasks pretrain with these settings
+            try:
+                task.censor_low(self.pretrain.censor)
+            except ValueError as err:
+                raise ConfigError(f"pretrain.censor: {err} (it applies to every task: {', '.join(TASKS)})") from None
 
 
 def _type_name(tp) -> str:

@@ -2,7 +2,8 @@
 
 A closed line is a `ClosedPolyline` of N points (N, 2) in metres, ordered in the driving direction. A lap is
 a crossing of the start/finish segment A→B from its right to its left side (the driving direction is the
-segment's left normal); `crossing_sign` is the one test both the simulator and the log reader use.
+segment's left normal); `crossing_sign` is the one test both the simulator and the log reader use, `side`
+the side of the segment a point lies on.
 """
 
 from __future__ import annotations
@@ -82,16 +83,18 @@ class ClosedPolyline:
         return np.stack([q + half_width * normal, q - half_width * normal])
 
 
+def side(p, segment: np.ndarray) -> float:
+    """(B − A) × (p − A) for segment A→B: > 0 where p lies left of the line through A→B, < 0 right of it."""
+    (ax, ay), (bx, by) = np.asarray(segment, np.float64)
+    return float((bx - ax) * (p[1] - ay) - (by - ay) * (p[0] - ax))
+
+
 def crossing_sign(p0, p1, segment: np.ndarray) -> int:
     """+1 if the move p0 → p1 crosses segment A→B from its right to its left, −1 the other way, else 0."""
     a, b = np.asarray(segment[0], np.float64), np.asarray(segment[1], np.float64)
     p0, p1 = np.asarray(p0, np.float64), np.asarray(p1, np.float64)
-    ab, move = b - a, p1 - p0
-
-    def side(p):
-        return ab[0] * (p[1] - a[1]) - ab[1] * (p[0] - a[0])  # > 0: p is left of A→B
-
-    s0, s1 = side(p0), side(p1)
+    move = p1 - p0
+    s0, s1 = side(p0, segment), side(p1, segment)
     if not (s0 <= 0.0 < s1 or s1 <= 0.0 < s0):
         return 0
     # p0→p1 straddles the infinite line AB; does AB's segment straddle the move's line?

@@ -4,8 +4,10 @@ The tracking URI is `MLFLOW_TRACKING_URI` if set, else SQLite at the repository 
 artifacts under `mlartifacts/` there (absolute paths, fixed when the experiment is created). The database
 and the experiment are created once, before any parallel writer (`ensure_experiment`). Metrics are
 buffered and written with `log_batch` (a `log_metric` per value costs ~5 ms on SQLite), each step with its
-own timestamp. Every run carries the git commit of the code (`mlflow.source.git.commit`, absent outside a
-git checkout) and, under `dvc repro`, the DVC stage (`dvc.stage`, e.g. `pretrain@lru-0`).
+own timestamp: `Run.flush` writes the buffer now (a sweep trial does after each lap, so that a killed trial
+keeps its laps), else it is written at 900 values and when the run ends. Every run carries the git commit
+of the code (`mlflow.source.git.commit`, absent outside a git checkout) and, under `dvc repro`, the DVC
+stage (`dvc.stage`, e.g. `pretrain@lru-0`).
 """
 
 from __future__ import annotations
@@ -110,6 +112,7 @@ class Run:
             self.client.log_artifact(self.run_id, str(path), folder)
 
     def flush(self):
+        """Write the buffered metrics (one `log_batch` per 1000)."""
         for i in range(0, len(self._metrics), 1000):
             self.client.log_batch(self.run_id, metrics=self._metrics[i : i + 1000])
         self._metrics = []

@@ -5,16 +5,18 @@ own sampler seed and core. Default storage: a journal file under sweeps/results/
 URL (PostgreSQL for several machines: postgresql+psycopg2://user@host/db). A study resumes by name.
 
 A killed worker's trial is failed and queued again (`RETRY`, at most `MAX_RETRY` times; a trial that a retry
-replaced does not count towards the study's trials). Each trial records its worker (host and pid); the
-driver fails the RUNNING trials whose worker on this host is gone, after a round of workers in which one
-was killed (then a new round runs the rest) and whenever a sweep starts, so rerunning the sweep command
-recovers a study whose whole sweep was killed. The journal has no heartbeat; on an RDB, Optuna's heartbeat
-also fails the trials of workers lost on other machines (no beat for `GRACE_PERIOD` seconds).
+replaced does not count towards the study's trials). Workers are always processes of their own, so a killed
+one never takes the driver with it. Each trial records its worker (host, pid namespace, pid and the trial's
+number); the driver fails the RUNNING trials whose worker on this host is gone, after a round of workers in
+which one was killed (then a new round runs the rest) and whenever a sweep starts, so rerunning the sweep
+command recovers a study whose whole sweep was killed. The journal has no heartbeat; on an RDB, Optuna's
+heartbeat also fails the trials of workers lost on other machines (no beat for `GRACE_PERIOD` seconds).
 """
 
 from __future__ import annotations
 
 import argparse
+import copy
 import hashlib
 import multiprocessing as mp
 import os
@@ -35,7 +37,7 @@ ROOT = Path(__file__).resolve().parents[1]
 CHECKPOINTS = ROOT / "checkpoints/pretrain"
 FINISHED = (TrialState.COMPLETE, TrialState.FAIL, TrialState.PRUNED)
 PRETRAINING = ("demos", "model", "pretrain")  # the params sections that make a checkpoint
-WORKER = "worker"  # user attribute of a trial: {"host": ..., "pid": ...} of the process running it
+WORKER = "worker"  # user attribute of a trial: `worker_record` of the process running it
 MAX_RETRY = 2
 HEARTBEAT_INTERVAL, GRACE_PERIOD = 60, 180
 RETRY = optuna.storages.RetryHeartbeatStaleTrialCallback(max_retry=MAX_RETRY)
@@ -91,7 +93,8 @@ def check_checkpoints(args, params):
     seeds = [s for s in trial_seeds(args, params) if not checkpoint_path(args.checkpoints, args.cell, s).exists()]
     if not seeds:
         return
-    same = all(getattr(load_params(args.params), name) == getattr(params, name) for name in PRETRAINING)
+    base = load_params(args.params)
+    same = all(getattr(base, name) == getattr(params, name) for name in PRETRAINING)
     files = ", ".join(str(checkpoint_path(args.checkpoints, args.cell, s)) for s in seeds)
     note = "" if args.checkpoints.resolve() == CHECKPOINTS else f" (it writes {CHECKPOINTS}/)"
     sys.exit(f"error: checkpoint(s) missing: {files}; make them with: "
@@ -116,12 +119,9 @@ def split(total: int, workers: int) -> list[int]:
 
 
 def run_round(worker, args, remaining: int) -> list[int]:
-    """Run `worker(args, index, n_trials)` in `args.workers` spawned processes (in-process for one); their
-    exit codes (negative: killed by that signal)."""
+    """Run `worker(args, index, n_trials)` in `args.workers` spawned processes (one process even for one
+    share, so that a killed worker leaves the driver alive); their exit codes (negative: killed by that signal)."""
     shares = [n for n in split(remaining, max(args.workers, 1)) if n > 0]
-    if len(shares) == 1:
-        worker(args, 0, shares[0])
-        return [0]
     ctx = mp.get_context("spawn")
     procs = [ctx.Process(target=worker, args=(args, i, n)) for i, n in enumerate(shares)]
     for proc in procs:
@@ -150,18 +150,27 @@ def run_workers(worker, args, open_study, remaining):
 
 
 def optimize(study, objective, n_trials: int, catch=()):
-    """`study.optimize`, each trial first recording its worker (host and pid)."""
+    """`study.optimize`, each trial first recording its worker (`worker_record`)."""
 
     def recorded(trial):
-        trial.set_user_attr(WORKER, {"host": socket.gethostname(), "pid": os.getpid()})
+        trial.set_user_attr(WORKER, worker_record(trial.number))
         return objective(trial)
 
     study.optimize(recorded, n_trials=n_trials, catch=catch, callbacks=[print_trial])
 
 
-def worker_alive(record: dict | None) -> bool:
-    """False only for a worker on this host whose process is gone (a record from elsewhere: assumed alive)."""
-    if not record or record["host"] != socket.gethostname():
+def worker_record(trial_number: int) -> dict:
+    """This process as the worker of trial `trial_number`: host, pid namespace (a container has its own), pid."""
+    return {"host": socket.gethostname(), "pid_ns": os.readlink("/proc/self/ns/pid"), "pid": os.getpid(),
+            "trial": trial_number}
+
+
+def worker_alive(record: dict | None, trial_number: int) -> bool:
+    """False only for a record of trial `trial_number` made in this host's pid namespace by a process that is
+    gone. Any other record counts as alive: none yet, another host's or container's, or one inherited from
+    the dead worker of the trial that this one retries (its trial number is not this trial's)."""
+    here = worker_record(trial_number)
+    if not record or any(record.get(key) != here[key] for key in ("host", "pid_ns", "trial")):
         return True
     try:
         os.kill(record["pid"], 0)
@@ -176,14 +185,16 @@ def fail_dead_workers(study):
     """Fail the RUNNING trials whose worker is gone and queue each again (RETRY)."""
     for trial in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
         record = trial.user_attrs.get(WORKER)
-        if worker_alive(record):
+        if worker_alive(record, trial.number):
             continue
         try:
             study.tell(trial.number, state=TrialState.FAIL)
         except (ValueError, UpdateFinishedTrialError):  # finished meanwhile, e.g. by Optuna's heartbeat
             continue
-        RETRY(study, trial)
-        again = "queued again" if len(RETRY.retry_history(trial)) < MAX_RETRY else f"{MAX_RETRY} retries: not again"
+        retries = len(RETRY.retry_history(trial))
+        RETRY(study, copy.deepcopy(trial))  # it appends to a shallow copy of the history: keep the cached trial's
+        again = (f"queued again (retry {retries + 1} of {MAX_RETRY})" if retries < MAX_RETRY
+                 else f"{MAX_RETRY} retries: not again")
         print(f"[{study.study_name}] trial {trial.number}: FAIL, its worker (pid {record['pid']} on "
               f"{record['host']}) is gone; {again}", flush=True)
 

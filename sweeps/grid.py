@@ -16,8 +16,12 @@ import itertools
 
 import driver
 import optuna
+from optuna.trial import TrialState
 
 from objective import Diverged
+
+DONE = (TrialState.COMPLETE, TrialState.PRUNED)
+PENDING = (TrialState.WAITING, TrialState.RUNNING)
 
 GRID = {
     "actor_lr": [1e-3, 1e-4, 1e-5, 1e-6],
@@ -54,7 +58,29 @@ def worker(args, index: int, n_trials: int):
 
 
 def waiting(study) -> int:
-    return len(study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.WAITING,)))
+    return len(study.get_trials(deepcopy=False, states=(TrialState.WAITING,)))
+
+
+def point_key(point: dict) -> tuple:
+    return tuple(sorted(point.items()))
+
+
+def trial_point(trial) -> tuple:
+    """A trial's grid point (`point_key`): its params, or an enqueued trial's fixed params (it has no params yet)."""
+    return point_key({**trial.system_attrs.get("fixed_params", {}), **trial.params})
+
+
+def enqueue_todo(study, wanted: list[dict]) -> int:
+    """Enqueue each point of `wanted` that no trial holds done (complete, pruned) or pending (waiting, running),
+    so a failed point is queued again (GridSampler never retries one); the number of points done."""
+    trials = study.get_trials(deepcopy=False)
+    done = {trial_point(t) for t in trials if t.state in DONE}
+    held = done | {trial_point(t) for t in trials if t.state in PENDING}
+    for point in wanted:
+        if point_key(point) not in held:
+            study.enqueue_trial(point)
+            held.add(point_key(point))
+    return len(done)
 
 
 def main(argv=None):
@@ -69,14 +95,8 @@ def main(argv=None):
     f = params.finetune
     baseline = {"actor_lr": f.actor_lr, "critic_lr": f.critic_lr, "entropy": f.entropy, "penalty": f.penalty,
                 "warmup_steps": f.warmup_steps}
-    done = {tuple(sorted(t.params.items())) for t in study.get_trials(deepcopy=False)
-            if t.state in (optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED)}
-    queued = {tuple(sorted(t.params.items())) for t in study.get_trials(deepcopy=False)
-              if t.state == optuna.trial.TrialState.WAITING}
-    todo = [p for p in points(baseline, args.full) if tuple(sorted(p.items())) not in done | queued]
-    for point in todo:
-        study.enqueue_trial(point)  # failed points are queued again: GridSampler never retries them
-    print(f"study {args.study_name}: {len(done)} points done, {waiting(study)} queued, {args.workers} worker(s)")
+    done = enqueue_todo(study, points(baseline, args.full))
+    print(f"study {args.study_name}: {done} points done, {waiting(study)} queued, {args.workers} worker(s)")
     driver.run_workers(worker, args, open_study, waiting)
     driver.write_best(open_study(args), args.best_out)
 

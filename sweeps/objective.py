@@ -1,9 +1,10 @@
 """The sweep objective: fine-tune pretrained CarRacing policies with a trial's hyperparameters, then evaluate.
 
 value = mean over `seeds_per_trial` seeds of the median evaluation return after fine-tuning. Each lap reports
-the running mean lap return as an intermediate value (for pruning). A run that diverges (non-finite
-returns, or the agent's non-finite guard had to skip or restore) raises `Diverged`: the trial FAILS and
-the study goes on; ±inf is never returned as a result.
+the running mean lap return as an intermediate value (for pruning) and writes its MLflow metric at once, so a
+killed trial's run keeps the laps it finished. A run that diverges (non-finite returns, or the agent's
+non-finite guard had to skip or restore) raises `Diverged`: the trial FAILS and the study goes on; ±inf is
+never returned as a result.
 """
 
 from __future__ import annotations
@@ -38,6 +39,18 @@ def with_finetune(params: Params, values: dict) -> Params:
     return dataclasses.replace(params, finetune=dataclasses.replace(params.finetune, **values))
 
 
+def report_lap(trial: optuna.Trial, mlrun, lap_returns: list[float], seed: int, lap: dict):
+    """`finetune`'s `on_lap`: the lap's return to MLflow (written now) and the running mean to Optuna."""
+    lap_returns.append(lap["return"])
+    if not math.isfinite(lap["return"]) or lap["mean_skipped"] > 0 or lap["mean_restored"] > 0:
+        raise Diverged(f"trial {trial.number}: non-finite updates in lap {lap['lap']}")
+    mlrun.log_metrics({f"seed{seed}.lap_return": lap["return"]}, step=lap["lap"])  # stamped as it ends
+    mlrun.flush()
+    trial.report(float(np.mean(lap_returns)), step=len(lap_returns) - 1)
+    if trial.should_prune():
+        raise optuna.TrialPruned()
+
+
 def run_trial(trial: optuna.Trial, params: Params, values: dict, *, cell: str, seeds: list[int], checkpoints: Path,
               group: str) -> float:
     p = with_finetune(params, values)
@@ -47,22 +60,13 @@ def run_trial(trial: optuna.Trial, params: Params, values: dict, *, cell: str, s
     with child_run(f"sweep:{trial.study.study_name}", group, f"trial-{trial.number}", flatten({"finetune": values}),
                    {"cell": cell, "trial": trial.number}) as mlrun:
         lap_returns: list[float] = []
-
-        def report(seed: int, lap: dict):
-            lap_returns.append(lap["return"])
-            if not math.isfinite(lap["return"]) or lap["mean_skipped"] > 0 or lap["mean_restored"] > 0:
-                raise Diverged(f"trial {trial.number}: non-finite updates in lap {lap['lap']}")
-            mlrun.log_metrics({f"seed{seed}.lap_return": lap["return"]}, step=lap["lap"])  # stamped as it ends
-            trial.report(float(np.mean(lap_returns)), step=len(lap_returns) - 1)
-            if trial.should_prune():
-                raise optuna.TrialPruned()
-
         for seed in seeds:
             spec, model, _ = load_model(checkpoint_path(checkpoints, cell, seed), expect={"cell": cell})
+            on_lap = functools.partial(report_lap, trial, mlrun, lap_returns, seed)
             with tempfile.TemporaryDirectory() as folder:
                 try:
                     finetune(env, spec, model, config, Path(folder), laps=p.finetune.laps, seed=seed,
-                             track_seed=p.env.finetune_track, on_lap=functools.partial(report, seed), progress=False)
+                             track_seed=p.env.finetune_track, on_lap=on_lap, progress=False)
                 except FloatingPointError as err:  # a non-finite state is never checkpointed
                     raise Diverged(f"trial {trial.number}, seed {seed}: {err}") from err
                 tuned = load_model(Path(folder) / "actor.eqx")[1]

@@ -53,6 +53,8 @@ def test_the_paper_profile_and_the_smoke_profile_parse():
         ({"linetracking": {"styles": ["steady", "reckless"]}}, r"linetracking.styles\[1\]: 'reckless' is not one of"),
         ({"linetracking": {"shift_rad": 0.5}}, "linetracking.shift_rad: 0.5 is above the maximum 0.26"),
         ({"linetracking": {"cells": ["gru"]}}, "linetracking.cells: unknown cell type"),
+        ({"pretrain": {"censor": ["brake", "gas"]}}, r"pretrain.censor: unknown linetracking action dimension\(s\) "
+                                                     r"\['gas'\]: choose from \['steer', 'throttle', 'brake'\]"),
     ],
 )
 def test_bad_values_name_the_key_and_the_file(tmp_path, override, message):
@@ -114,3 +116,20 @@ def test_a_missing_key_stops_each_command_with_one_line(tmp_path, command):
     assert result.returncode == 1, result.stderr
     assert result.stderr.splitlines() == [f"error: {params}: finetune.lam: missing key (no defaults: the file "
                                           "must write it down)"], result.stderr
+
+
+def test_an_unknown_censored_dimension_stops_the_pipeline_and_the_clone_study_with_one_line(tmp_path):
+    data = yaml.safe_load((ROOT / "params.yaml").read_text())
+    data["pretrain"]["censor"] = ["throttle"]  # LineTracking's, not CarRacing's
+    params = write(tmp_path, data)
+    stage = subprocess.run([sys.executable, "experiments/stage.py", "pretrain", "--cell", "lru", "--seed", "0",
+                            "--params", str(params)], cwd=ROOT, capture_output=True, text=True,
+                           env={**os.environ, "DVC_NO_ANALYTICS": "1"}, timeout=300)
+    assert stage.returncode == 1 and stage.stderr.splitlines() == [
+        f"error: {params}: pretrain.censor: unknown carracing action dimension(s) ['throttle']: choose from "
+        "['steer', 'gas', 'brake'] (it applies to every task: carracing, linetracking)"], stage.stderr
+    study = subprocess.run([sys.executable, "experiments/clone_study.py", "--censor", "throttle", "--out",
+                            str(tmp_path / "study")], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert study.returncode == 2 and not (tmp_path / "study").exists(), study.stderr
+    assert study.stderr.splitlines()[-1].endswith("error: --censor: unknown carracing action dimension(s) "
+                                                  "['throttle']: choose from ['steer', 'gas', 'brake']"), study.stderr

@@ -204,8 +204,11 @@ def test_odometry_in_a_split_rosbag2_folder_gives_the_right_laps_as_strict_json(
 
     main([str(bag), "--pose-topic", "/pf/pose/odom", "--start-finish", *SEGMENT])
     table = capsys.readouterr().out.strip().splitlines()
-    assert table[0].startswith("lap") and len(table) == 1 + len(rows)
-    assert table[2].split()[3:6] == ["10.00", "-", "0"]  # duration, no reward topic, no interventions
+    assert table[0] == f"times in s since the first pose, at log time {T0 * 1e-9:.3f} s" and table[1].startswith("lap")
+    assert len(table) == 2 + len(rows)  # epoch log times (1.7e9 s) would not fit the columns
+    since_first = [f"{rows[1][k] - rows[0]['start_time']:.2f}" for k in ("start_time", "end_time")]
+    assert table[3].split()[1:6] == [*since_first, "10.00", "-", "0"]  # duration, no reward topic, no interventions
+    assert since_first[0] == f"{rows[0]['duration']:.2f}" and rows[0]["start_time"] == T0 * 1e-9  # JSON: log times
 
     first_file = read_run_log(bag / f"{bag.name}_0.mcap", Topics(pose="/pf/pose/odom"))  # one split on its own
     assert len(first_file.poses) == 500 and first_file.damage is None
@@ -285,6 +288,44 @@ def test_bags_this_reader_does_not_read_are_named_as_such(tmp_path, change, mess
     (bag / "metadata.yaml").write_text(yaml.safe_dump(meta))
     with pytest.raises(RunLogError, match=f"bag: {message}"):
         read_run_log(bag, Topics(pose="/odom"))
+
+
+def test_an_sqlite3_bag_file_is_named_as_such_not_damage(tmp_path):
+    import sqlite3
+
+    db3 = tmp_path / "rosbag2_2025_05_01-10_00_00_0.db3"
+    with sqlite3.connect(db3) as db:  # what rosbag2's sqlite3 storage writes: a database with a messages table
+        db.execute("CREATE TABLE messages(id INTEGER PRIMARY KEY, topic_id INTEGER, timestamp INTEGER, data BLOB)")
+    db.close()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(RunLogError, match=rf"{db3.name}: not an MCAP file \(an SQLite3 database, a rosbag2 "
+                                              r"\.db3 bag\?\); expected MCAP \(record with `ros2 bag record -s mcap`"):
+            read_run_log(db3)
+    out = laps_cli(db3, "--start-finish", *SEGMENT)
+    assert out.returncode == 1 and out.stdout == "" and out.stderr.count("\n") == 1, out.stderr
+    text = tmp_path / "notes.mcap"
+    text.write_text("not a bag at all")
+    with pytest.raises(RunLogError, match=r"notes.mcap: not an MCAP file \(it starts with b'not a ba'\)"):
+        read_run_log(text)
+
+
+@pytest.mark.parametrize("content, message", [
+    (None, "line file not found"),
+    ("x,y\n0,0\n1,0\n1,1\n", "not a CSV of x,y key points"),  # a header row
+    ("0,0\n1,1\n", "2 row(s) of 2 column(s); expected at least 3 rows of x,y key points"),
+    ("0\n1\n2\n", "3 row(s) of 1 column(s); expected at least 3 rows"),
+    ("", "0 row(s) of 1 column(s)"),
+    ("0,0\n1,nan\n1,1\n", "non-finite key points; expected finite x,y"),
+])
+def test_a_missing_or_bad_line_file_is_one_line_naming_it(tmp_path, content, message):
+    write_mcap(tmp_path / "car.mcap", "/pose", "geometry_msgs/msg/Pose", circle(0.05, 1.2))
+    line = tmp_path / "keypoints.csv"
+    if content is not None:
+        line.write_text(content)
+    out = laps_cli(tmp_path / "car.mcap", "--start-finish", *SEGMENT, "--line", line)
+    assert out.returncode == 1 and out.stdout == "", out.stderr
+    assert out.stderr.startswith(f"error: {line}: {message}") and out.stderr.count("\n") == 1, out.stderr
 
 
 def test_help_lists_the_accepted_types_and_the_defaults(capsys):

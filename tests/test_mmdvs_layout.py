@@ -14,7 +14,7 @@ from rtrrl.checkpoint import load_model
 from rtrrl.data.carracing_demos import load_episode
 from rtrrl.data.checked_npz import DemoFormatError
 from rtrrl.data.mmdvs import BINARY, DEFAULT_ACTION, TIME_SURFACE, load_dataset, load_frame, load_session, write_frame
-from rtrrl.envs.line_tracking import CarConfig
+from rtrrl.envs.line_tracking import LineTracking, LineTrackingConfig, RewardConfig
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
 import pretrain as pretrain_cmd  # noqa: E402
@@ -107,10 +107,21 @@ def test_short_actions_are_filled_from_the_default(tmp_path, action, expected):
     assert full.dtype == np.float32 and np.allclose(full, expected)
 
 
-def test_the_default_throttle_holds_the_reference_speed_against_drag():
-    car = CarConfig()
-    assert car.max_accel * DEFAULT_ACTION[1] / car.drag == pytest.approx(1.0)  # v = a_max · throttle / drag
+def test_the_default_action_drives_the_simulated_car_at_the_reference_speed():
+    env = LineTracking(LineTrackingConfig(d_max=100.0))  # no intervention puts the car back at rest
+    env.reset(seed=0)
+    for _ in range(500):  # 5 s at 100 Hz, 7.5 time constants of the drag
+        info = env.step(DEFAULT_ACTION)[-1]
+    assert info["speed"] == pytest.approx(RewardConfig().ref_speed, abs=1e-3) and info["interventions"] == 0
     assert DEFAULT_ACTION[0] == DEFAULT_ACTION[2] == 0.0
+
+
+def test_event_counts_summed_over_a_block_do_not_overflow(tmp_path):
+    data = np.zeros((256, 512, 2), np.uint8)
+    data[:4, :4, 0] = 200  # one 4 × 4 block: 16 × 200 = 3200 events, more than a uint8 holds
+    real_frame(tmp_path / "0000.npz", data)
+    ((obs, _),) = load_dataset(tmp_path)
+    assert obs.dtype == np.float32 and obs[0, 0, 0, 0] == 3200 and obs.sum() == 3200
 
 
 def test_a_flat_folder_is_one_session_in_name_order(tmp_path):

@@ -1,6 +1,7 @@
 """Optuna sweeps on real storage: a journal file with two worker processes, a PostgreSQL server that the
 test starts itself, a diverging trial that fails while the study goes on, a worker killed mid-trial whose
-trial fails and is retried, and missing checkpoints that stop a sweep before any worker starts."""
+trial fails and is retried (also the only worker, and up to the retry limit), a resumed grid that queues
+each point once, and missing checkpoints that stop a sweep before any worker starts."""
 
 import argparse
 import os
@@ -161,12 +162,12 @@ def toy_worker(args, index, n_trials):
     driver.optimize(study, objective, n_trials)
 
 
-def run_toy_sweep(tmp_path, monkeypatch, storage_url: str, trials: int = 4):
+def run_toy_sweep(tmp_path, monkeypatch, storage_url: str, trials: int = 4, workers: int = 2):
     import driver
 
     monkeypatch.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{tmp_path / 'mlflow.db'}")
     monkeypatch.setenv("DVC_ROOT", str(tmp_path))
-    args = argparse.Namespace(workers=2, study_name="toy", storage=storage_url)
+    args = argparse.Namespace(workers=workers, study_name="toy", storage=storage_url)
     optuna.create_study(study_name="toy", storage=driver.storage(storage_url, "toy"), direction="maximize")
 
     def open_study(args):
@@ -194,6 +195,13 @@ def test_a_killed_worker_fails_its_trial_and_the_study_reaches_its_trial_count(t
     assert f"trial {KILLED}: FAIL, its worker" in out and "1 worker(s) killed" in out, out
 
 
+def test_a_killed_only_worker_leaves_the_driver_alive_and_the_study_reaches_its_trial_count(tmp_path, monkeypatch,
+                                                                                            capfd):
+    study = run_toy_sweep(tmp_path, monkeypatch, str(tmp_path / "toy.journal"), workers=1)  # also one share
+    assert_killed_trial_failed_and_retried(study, 4)
+    assert "1 worker(s) killed (exit codes [-9])" in capfd.readouterr().out
+
+
 def test_a_killed_worker_on_postgresql(tmp_path, monkeypatch, postgres):
     assert_killed_trial_failed_and_retried(run_toy_sweep(tmp_path, monkeypatch, postgres), 4)
 
@@ -205,16 +213,74 @@ def test_rerunning_a_killed_sweep_recovers_its_trials(tmp_path, capsys):
     study = optuna.create_study(study_name="dead", storage=storage)
     dead = subprocess.Popen(["true"])
     dead.wait()  # a pid that is gone
-    trial = study.ask()
-    trial.set_user_attr(driver.WORKER, {"host": socket.gethostname(), "pid": dead.pid})
-    alive = study.ask()
-    alive.set_user_attr(driver.WORKER, {"host": socket.gethostname(), "pid": os.getpid()})
-    elsewhere = study.ask()
-    elsewhere.set_user_attr(driver.WORKER, {"host": "another-machine", "pid": dead.pid})
+    records = {  # trial number → its worker
+        0: {"pid": dead.pid},
+        1: {},  # this process: alive
+        2: {"host": "another-machine", "pid": dead.pid},
+        3: {"pid_ns": "pid:[4026531999]", "pid": dead.pid},  # another container on this host
+        4: {"trial": 0, "pid": dead.pid},  # not its own record: not yet recorded
+    }
+    for number, record in records.items():
+        study.ask().set_user_attr(driver.WORKER, {**driver.worker_record(number), **record})
     driver.fail_dead_workers(optuna.load_study(study_name="dead", storage=storage))
     states = [t.state.name for t in optuna.load_study(study_name="dead", storage=storage).trials]
-    assert states == ["FAIL", "RUNNING", "RUNNING", "WAITING"], states
+    assert states == ["FAIL"] + ["RUNNING"] * 4 + ["WAITING"], states
     assert "trial 0: FAIL, its worker" in capsys.readouterr().out
+
+
+def kill_running_trial(study, dead_pid: int) -> int:
+    """Start the study's next trial (a waiting one first) in a worker that is gone; its number."""
+    import driver
+
+    trial = study.ask()
+    trial.set_user_attr(driver.WORKER, {**driver.worker_record(trial.number), "pid": dead_pid})
+    return trial.number
+
+
+def test_three_deaths_in_one_retry_chain_stop_at_the_retry_limit(tmp_path, capsys):
+    import driver
+
+    storage = driver.storage(str(tmp_path / "chain.journal"), "chain")
+    study = optuna.create_study(study_name="chain", storage=storage)
+    dead = subprocess.Popen(["true"])
+    dead.wait()
+    assert kill_running_trial(study, dead.pid) == 0
+    driver.fail_dead_workers(study)
+    retry = study.ask()  # trial 1 runs with the user attributes of trial 0, its dead worker's record too
+    assert retry.number == 1 and retry.user_attrs[driver.WORKER]["trial"] == 0
+    driver.fail_dead_workers(study)  # not yet recorded by its worker: not failed
+    assert study.get_trials(deepcopy=False)[1].state == optuna.trial.TrialState.RUNNING
+    retry.set_user_attr(driver.WORKER, {**driver.worker_record(1), "pid": dead.pid})
+    driver.fail_dead_workers(study)
+    assert kill_running_trial(study, dead.pid) == 2
+    driver.fail_dead_workers(study)
+    lines = [line.split(": ", 1)[1] for line in capsys.readouterr().out.splitlines()]
+    assert [line.split("; ")[1] for line in lines] == ["queued again (retry 1 of 2)", "queued again (retry 2 of 2)",
+                                                       "2 retries: not again"], lines
+    fresh = optuna.load_study(study_name="chain", storage=driver.storage(str(tmp_path / "chain.journal"), "chain"))
+    for s in (study, fresh):  # the cached trials keep their own retry history
+        assert [t.state.name for t in s.get_trials()] == ["FAIL"] * 3
+        assert [driver.RETRY.retry_history(t) for t in s.get_trials()] == [[], [0], [0, 1]]
+        assert driver.finished_trials(s) == 1  # trials 0 and 1 were replaced by retries
+
+
+def test_a_resumed_grid_study_queues_each_point_once(tmp_path):
+    import driver
+    import grid
+
+    storage = driver.storage(str(tmp_path / "grid.journal"), "grid")
+    wanted = [{"actor_lr": lr, "warmup_steps": 0} for lr in grid.GRID["actor_lr"]]
+    study = optuna.create_study(study_name="grid", storage=storage)
+    assert grid.enqueue_todo(study, wanted) == 0
+    trial = study.ask()  # the first point runs and completes
+    trial.suggest_categorical("actor_lr", grid.GRID["actor_lr"])
+    trial.suggest_categorical("warmup_steps", grid.GRID["warmup_steps"])
+    study.tell(trial, 1.0)
+    for _ in range(2):  # the sweep killed and resumed twice
+        resumed = optuna.load_study(study_name="grid", storage=driver.storage(str(tmp_path / "grid.journal"), "grid"))
+        assert grid.enqueue_todo(resumed, wanted) == 1
+        queued = [t.system_attrs["fixed_params"] for t in resumed.get_trials(states=(optuna.trial.TrialState.WAITING,))]
+        assert queued == wanted[1:]
 
 
 @pytest.mark.slow

@@ -1,6 +1,8 @@
-"""MLflow runs on a real SQLite store: the git commit and the DVC stage as tags, a timestamp per metric step."""
+"""MLflow runs on a real SQLite store: the git commit and the DVC stage as tags, a timestamp per metric step, a
+sweep trial's laps written as they end."""
 
 import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -63,3 +65,17 @@ def test_each_metric_step_keeps_its_own_timestamp(store, monkeypatch):
     for key in ("x", "y"):
         history = sorted(store.get_metric_history(explicit.run_id, key), key=lambda m: m.step)
         assert [m.timestamp for m in history] == [int(1000 * (t0 + 60 * s)) for s in range(3)]
+
+
+def test_a_sweep_trial_writes_each_lap_as_it_ends(store):
+    """A SIGKILLed trial never reaches the end of its run: its laps must be in the store already."""
+    import optuna
+
+    sys.path.insert(0, str(ROOT / "sweeps"))
+    from objective import report_lap
+
+    trial = optuna.create_study().ask()
+    with tracking.child_run("sweep:test", "g", "trial-0") as run:
+        for lap in range(2):
+            report_lap(trial, run, [], 0, {"lap": lap, "return": 1.5, "mean_skipped": 0, "mean_restored": 0})
+            assert len(store.get_metric_history(run.run_id, "seed0.lap_return")) == lap + 1

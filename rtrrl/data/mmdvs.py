@@ -156,11 +156,18 @@ def load_session(folder: Path) -> tuple[np.ndarray, np.ndarray]:
     files = frame_files(folder)
     if not files:
         raise DemoFormatError(f"{folder}: no frame .npz files")
-    frames, actions, kinds = zip(*(load_frame(f) for f in files))
-    frames = np.stack(frames)
-    if session_kind(files, kinds) == BINARY:
-        return (frames > 0).astype(np.uint8), np.stack(actions)
-    return frames.astype(np.float32), np.stack(actions)
+    frames = np.zeros((len(files), HEIGHT, WIDTH, 2), np.uint8)  # filled in place: one copy of the session
+    actions = np.empty((len(files), 3), np.float32)
+    kinds = []
+    for t, path in enumerate(files):
+        frame, actions[t], kind = load_frame(path)
+        if frame.dtype == np.float32 and frames.dtype == np.uint8:  # the first float32 frame: converted once
+            frames = frames.astype(np.float32)
+        frames[t] = frame
+        kinds.append(kind)
+    if session_kind(files, tuple(kinds)) == BINARY:
+        np.minimum(frames, 1, out=frames)  # block OR of the per-block event pixel counts
+    return frames, actions
 
 
 def session_folders(root: Path) -> list[Path]:

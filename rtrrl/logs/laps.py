@@ -7,7 +7,8 @@
 The log is an MCAP file or a rosbag2 folder (metadata.yaml + .mcap). A lap ends at the first pose past the
 segment in the driving direction (crossed from the right of A→B to its left, `rtrrl.geometry.LapCounter`: the
 simulator's own rule); moves onto a pose flagged as an operator intervention are not tested. Per lap:
-start/end time (the previous lap's end, or the first pose), duration, the sum of the reward topic in
+start/end time (the previous lap's end, or the first pose; log times in JSON, seconds since the first pose in
+the table, whose first line gives that pose's log time), duration, the sum of the reward topic in
 (start, end], interventions, and the mean/max distance of its poses to the line (when key points of the line
 are known); a value the log cannot give (no reward topic, no line) is empty: "-" in the table, null in JSON.
 A lap is complete when it starts and ends at the segment: the first lap only when the recording starts at
@@ -26,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rtrrl.geometry import ClosedPolyline, LapCounter
+from rtrrl.geometry import ClosedPolyline, LapCounter, side
 from rtrrl.logs.reader import POSE_TYPES, SCALAR_TYPES, TF, RunLog, read_run_log
 from rtrrl.logs.writer import Topics
 
@@ -63,7 +64,7 @@ def _starts_past(point: np.ndarray, segment: np.ndarray, within: float) -> bool:
     a, b = segment
     ab, ap = b - a, np.asarray(point, np.float64) - a
     along = np.clip(np.dot(ap, ab) / np.dot(ab, ab), 0.0, 1.0)
-    return bool(ab[0] * ap[1] - ab[1] * ap[0] > 0.0 and np.linalg.norm(ap - along * ab) <= within)
+    return bool(side(point, segment) > 0.0 and np.linalg.norm(ap - along * ab) <= within)
 
 
 def segment_laps(log: RunLog, start_finish: np.ndarray | None = None, line: np.ndarray | None = None, *,
@@ -116,9 +117,12 @@ def _cell(value: float | None, width: int, digits: int) -> str:
 
 
 def format_table(laps: list[Lap]) -> str:
-    rows = ["lap  start [s]    end [s]  duration [s]     reward  interventions  mean dist [m]  max dist [m]  complete"]
+    """The lap table; start and end in seconds since the first pose (a real bag's log times are ~1.7e9 s)."""
+    t0 = laps[0].start_time if laps else 0.0
+    rows = [f"times in s since the first pose, at log time {t0:.3f} s",
+            "lap  start [s]    end [s]  duration [s]     reward  interventions  mean dist [m]  max dist [m]  complete"]
     for lap in laps:
-        rows.append(f"{lap.index:3d} {lap.start_time:10.2f} {lap.end_time:10.2f} {lap.duration:13.2f}"
+        rows.append(f"{lap.index:3d} {lap.start_time - t0:10.2f} {lap.end_time - t0:10.2f} {lap.duration:13.2f}"
                     f" {_cell(lap.reward, 10, 1)} {lap.interventions:14d} {_cell(lap.mean_distance, 14, 3)}"
                     f" {_cell(lap.max_distance, 13, 3)}  {lap.complete}")
     return "\n".join(rows)
@@ -131,6 +135,24 @@ def _finite(value):
 def json_rows(laps: list[Lap]) -> str:
     """Strict JSON: a value that is not finite (NaN rewards in the log, say) is null."""
     return json.dumps([{k: _finite(v) for k, v in asdict(lap).items()} for lap in laps], indent=1, allow_nan=False)
+
+
+def read_line(path: Path) -> np.ndarray:
+    """The line's key points (N, 2) from a CSV of x,y rows (further columns are ignored); errors name the file."""
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # an empty file: the row count below says it
+            points = np.loadtxt(path, delimiter=",", ndmin=2)
+    except FileNotFoundError:
+        raise ValueError(f"{path}: line file not found") from None
+    except (OSError, ValueError) as err:
+        raise ValueError(f"{path}: not a CSV of x,y key points ({err})") from None
+    if points.shape[1] < 2 or len(points) < 3:
+        raise ValueError(f"{path}: {len(points)} row(s) of {points.shape[1]} column(s); expected at least 3 rows "
+                         "of x,y key points")
+    if not np.isfinite(points[:, :2]).all():
+        raise ValueError(f"{path}: non-finite key points; expected finite x,y")
+    return points[:, :2]
 
 
 def _types_epilog() -> str:
@@ -172,8 +194,8 @@ def main(argv=None):
         sys.exit(f"error: {args.log}: not found")
     topics = Topics(pose=args.pose_topic, reward=args.reward_topic, intervention=args.intervention_topic)
     segment = None if args.start_finish is None else np.asarray(args.start_finish).reshape(2, 2)
-    line = None if args.line is None else np.loadtxt(args.line, delimiter=",", ndmin=2)[:, :2]
     try:
+        line = None if args.line is None else read_line(args.line)
         log = read_run_log(args.log, topics, args.child_frame)
         laps = segment_laps(log, segment, line, start_within=args.start_within)
     except ValueError as err:

@@ -42,6 +42,8 @@ POSE_FIELDS = {
 TF = "tf2_msgs/msg/TFMessage"  # a pose is the transform whose child_frame_id is the asked-for frame
 POSE_TYPES = (*POSE_FIELDS, TF)
 SCALAR_TYPES = {"reward": ("std_msgs/msg/Float32", "std_msgs/msg/Float64"), "intervention": ("std_msgs/msg/Bool",)}
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+SQLITE_MAGIC = b"SQLite format 3\x00"
 
 
 class DamagedLogWarning(UserWarning):
@@ -120,6 +122,18 @@ def bag_files(path: Path) -> list[Path]:
     return files
 
 
+def _check_mcap(path: Path):
+    """A `RunLogError` for a file that does not start with the MCAP magic; a start cut inside it (a file of
+    fewer bytes) is left to the reader, as damage."""
+    with open(path, "rb") as f:
+        head = f.read(len(SQLITE_MAGIC))
+    if head[: len(MCAP_MAGIC)] == MCAP_MAGIC[: len(head)]:
+        return
+    what = "an SQLite3 database, a rosbag2 .db3 bag?" if head == SQLITE_MAGIC else f"it starts with {head[:8]!r}"
+    raise RunLogError(f"{path}: not an MCAP file ({what}); expected MCAP (record with `ros2 bag record -s mcap`, "
+                      "or convert the bag with `ros2 bag convert`)")
+
+
 def _intact_records(path: Path) -> Iterator:
     """The records of one MCAP file up to its first damaged one, then a `_Damage` if there is one."""
     with open(path, "rb") as f:
@@ -193,6 +207,7 @@ def _read_file(file: Path, log: RunLog, child_frame: str, found: _Found) -> _Dam
     expected = {topics.pose: POSE_TYPES, topics.reward: SCALAR_TYPES["reward"],
                 topics.intervention: SCALAR_TYPES["intervention"]}
     schemas, channels, decoders = {}, {}, DecoderFactory()  # ids are per file
+    _check_mcap(file)
     for record in _intact_records(file):
         if isinstance(record, _Damage):
             return record

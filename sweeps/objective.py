@@ -55,7 +55,7 @@ def run_trial(trial: optuna.Trial, params: Params, values: dict, *, cell: str, s
               group: str) -> float:
     p = with_finetune(params, values)
     config = p.finetune.agent_config()
-    env = make_carracing(p.env.penalty_k, max_episode_steps=p.env.lap_steps)
+    env = make_carracing(p.env.penalty_k, max_episode_steps=p.env.lap_steps, renderer=p.env.renderer)
     results = []
     with child_run(f"sweep:{trial.study.study_name}", group, f"trial-{trial.number}", flatten({"finetune": values}),
                    {"cell": cell, "trial": trial.number}) as mlrun:

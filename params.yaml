@@ -45,6 +45,8 @@ finetune:         # the paper's RTRRL table
   clip_norm: null
   feedback: random    # CT-RNN (RFLO) output error: random (feedback alignment) or readout (its Wᵀ)
   natural_score: false  # actor score scaled by sigma^2 per action dimension (natural gradient for mu)
+  actor_bound: null     # kappa: overshooting-bounded SGD steps alpha/max(alpha*kappa*max(|delta|,1)*|e|_1, 1) (stream AC); null: off
+  critic_bound: null
 ppo:              # the PPO baseline on the same checkpoints, laps and evaluation; gamma, lam (GAE), learning
   clip: 0.2       # rates, entropy and penalty are finetune's ("the same hyperparameters")
   epochs: 4       # passes over each lap's rollout

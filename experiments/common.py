@@ -38,6 +38,10 @@ def add_agent_arguments(parser: argparse.ArgumentParser):
     g.add_argument("--natural-score", action=argparse.BooleanOptionalAction, default=False,
                    help="scale the actor's score ∂log π/∂(μ, s) by σ² per action dimension (the Gaussian's "
                         "natural gradient for μ); the actor lr then needs to be larger")
+    for net in ("actor", "critic"):
+        g.add_argument(f"--{net}-bound", type=float, default=None, metavar="KAPPA",
+                       help=f"overshooting-bounded SGD for the {net}: step α/max(α·κ·max(|δ|,1)·‖e‖₁, 1) "
+                            "(stream AC(λ)); default: off")
 
 
 def add_ppo_arguments(parser: argparse.ArgumentParser):
@@ -63,6 +67,7 @@ def agent_config(args) -> AgentConfig:
         warmup_steps=args.warmup_steps, delay_steps=args.delay_steps, decay=args.decay, decay_steps=args.decay_steps,
         entropy=args.entropy, penalty=args.penalty, adam=args.adam, critic_adam=args.critic_adam,
         clip_norm=args.clip_norm, feedback=args.feedback, natural_score=args.natural_score,
+        actor_bound=args.actor_bound, critic_bound=args.critic_bound,
     ).agent_config()
 
 

@@ -84,8 +84,9 @@ def agent_argv(f) -> list[str]:
         argv.append("--adam")
     if f.critic_adam is not None:
         argv.append("--critic-adam" if f.critic_adam else "--no-critic-adam")
-    if f.clip_norm is not None:
-        argv += ["--clip-norm", str(f.clip_norm)]
+    for flag, value in (("--clip-norm", f.clip_norm), ("--actor-bound", f.actor_bound), ("--critic-bound", f.critic_bound)):
+        if value is not None:
+            argv += [flag, str(value)]
     return argv
 
 

@@ -60,6 +60,8 @@ class AgentConfig:
     feedback: str = "random"  # RFLO cells get the output error through "random" B or the "readout"'s Wᵀ
     discount_accumulator: bool = False  # the original RTRRL code's I ← γ I on the actor's step size
     natural_score: bool = False  # scale ∇_z log π by σ² per action dimension (see `actor_gradients`)
+    actor_bound: float | None = None  # κ: overshooting-bounded SGD steps (`rtrrl.optim.UpdateRule.bound`)
+    critic_bound: float | None = None
     max_skips: int = 10
 
     def __post_init__(self):
@@ -117,6 +119,11 @@ def _tree_all_finite(tree) -> jax.Array:
     return jnp.all(jnp.isfinite(jnp.concatenate([jnp.ravel(leaf) for leaf in jax.tree.leaves(tree)])))
 
 
+def _tree_l1(tree) -> jax.Array:
+    """‖tree‖₁ over all leaves."""
+    return sum(jnp.sum(jnp.abs(leaf)) for leaf in jax.tree.leaves(tree))
+
+
 def cond_or_select(pred, when_true, when_false, batch_axis: str | None = None):
     """`when_true() if pred else when_false()`, evaluating `when_true` only when it is needed.
 
@@ -161,13 +168,13 @@ class Agent:
     @property
     def rule_actor(self) -> UpdateRule:
         c = self.config
-        return UpdateRule(c.actor_lr, adam=c.adam, clip_norm=c.clip_norm)
+        return UpdateRule(c.actor_lr, adam=c.adam, clip_norm=c.clip_norm, bound=c.actor_bound)
 
     @property
     def rule_critic(self) -> UpdateRule:
         c = self.config
         adam = c.adam if c.critic_adam is None else c.critic_adam
-        return UpdateRule(c.critic_lr, adam=adam, clip_norm=c.clip_norm)
+        return UpdateRule(c.critic_lr, adam=adam, clip_norm=c.clip_norm, bound=c.critic_bound)
 
     # -- construction -----------------------------------------------------------------------------
     def new_actor(self, key, dtype=jnp.float32) -> RecurrentNet:
@@ -282,8 +289,11 @@ class Agent:
             d_actor = _axpy(c.entropy, g_ent, d_actor)
         if c.penalty > 0.0:
             d_actor = _axpy(-1.0, self.penalty_gradient(s.actor, s.actor_pre), d_actor)
-        actor, opt_actor, lr_actor = self.rule_actor.apply(s.actor, d_actor, s.opt_actor, s.step)
-        critic, opt_critic, _ = self.rule_critic.apply(s.critic, d_critic, s.opt_critic, s.step)
+        size = lambda e, bound: None if bound is None else jnp.maximum(jnp.abs(td), 1.0) * _tree_l1(e)
+        actor, opt_actor, lr_actor = self.rule_actor.apply(s.actor, d_actor, s.opt_actor, s.step,
+                                                           size(e_actor, c.actor_bound))
+        critic, opt_critic, _ = self.rule_critic.apply(s.critic, d_critic, s.opt_critic, s.step,
+                                                       size(e_critic, c.critic_bound))
         actor, critic = actor.project(), critic.project()
 
         # the guard: a non-finite update is skipped; non-finite states or traces also restart both networks

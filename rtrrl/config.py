@@ -92,6 +92,8 @@ class FinetuneConfig:
     clip_norm: float | None = None
     feedback: Literal["random", "readout"] = "random"  # how CT-RNN (RFLO) receives the output error
     natural_score: bool = False  # the actor's score ∂log π/∂z scaled by σ² (the Gaussian's natural gradient)
+    actor_bound: float | None = None  # κ: overshooting-bounded SGD steps α/max(α·κ·max(|δ|,1)·‖e‖₁, 1); None: off
+    critic_bound: float | None = None
 
     def agent_config(self) -> AgentConfig:
         return AgentConfig(
@@ -100,7 +102,7 @@ class FinetuneConfig:
                               delay_steps=self.delay_steps),
             critic_lr=Schedule(self.critic_lr), entropy=self.entropy, penalty=self.penalty, adam=self.adam,
             critic_adam=self.critic_adam, clip_norm=self.clip_norm, feedback=self.feedback,
-            natural_score=self.natural_score,
+            natural_score=self.natural_score, actor_bound=self.actor_bound, critic_bound=self.critic_bound,
         )
 
 

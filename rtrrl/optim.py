@@ -3,6 +3,12 @@
 The agent hands over an *ascent direction* d (e.g. δ·e for TD(λ)). The update is θ ← θ + α_t · D(d) with
 D the identity (plain SGD, as in the paper) or Adam's normalisation of the ascent direction (the
 reference code's choice), after optional global-norm clipping of d.
+
+With a `bound` κ (SGD only) the step size is overshooting-bounded as in stream AC(λ) (Elsayed, Vasan and
+Mahmood 2024, "Streaming deep reinforcement learning finally works"): α_t ← α_t / max(α_t·κ·size, 1) with
+size = max(|δ|, 1)·‖e‖₁, which the agent hands over. A step then changes a linear prediction by at most
+about |δ|/κ whatever the scale of the features, so one rate serves cells whose gradients differ by orders
+of magnitude (RFLO's CT-RNN against the exact RTRL of the LRU and LrcSSM).
 """
 
 from __future__ import annotations
@@ -67,9 +73,14 @@ class UpdateRule:
     schedule: Schedule
     adam: bool = False
     clip_norm: float | None = None
+    bound: float | None = None  # κ of the overshooting bound (SGD only)
     b1: float = 0.9
     b2: float = 0.999
     eps: float = 1e-8
+
+    def __post_init__(self):
+        if self.bound is not None and (self.adam or not self.bound > 0):
+            raise ValueError(f"the step bound κ must be > 0 and applies to SGD only, got κ={self.bound}, adam={self.adam}")
 
     def _transform(self) -> optax.GradientTransformation:
         parts = [optax.clip_by_global_norm(self.clip_norm)] if self.clip_norm else []
@@ -80,9 +91,11 @@ class UpdateRule:
     def init(self, params):
         return self._transform().init(params)
 
-    def apply(self, params, direction, opt_state, step: jax.Array):
-        """Returns (new params, new rule state, α_t)."""
+    def apply(self, params, direction, opt_state, step: jax.Array, size: jax.Array | None = None):
+        """Returns (new params, new rule state, the step size taken); `size` = max(|δ|, 1)·‖e‖₁ for the bound."""
         scaled, opt_state = self._transform().update(direction, opt_state, params)
         lr = self.schedule.optax()(step)
+        if self.bound is not None:
+            lr = lr / jnp.maximum(lr * self.bound * size, 1.0)
         params = jax.tree.map(lambda p, d: p + (lr * d).astype(p.dtype), params, scaled)
         return params, opt_state, jnp.asarray(lr)

@@ -203,3 +203,28 @@ def test_vmapped_agents_step_like_separate_agents_with_episode_ends_in_some():
         got = jax.tree.map(lambda b: b[i], stacked)
         np.testing.assert_allclose(flat_params(batched.unpack(got).critic_rec), flat_params(single.unpack(separate[i]).critic_rec),
                                    rtol=1e-5, atol=1e-6)
+
+
+def test_the_overshooting_bound_lets_td_learn_at_a_rate_that_makes_plain_sgd_diverge():
+    """Reward 1 per step of a constant observation, γ 0.9: v = 10. At α 1 plain SGD overshoots (skipped
+    non-finite steps, or a value far off); bounded by κ = 2 the step shrinks to α/max(α·κ·max(|δ|,1)·‖e‖₁, 1)
+    and the critic learns v."""
+
+    def run(bound):
+        config = AgentConfig(gamma=0.9, lambda_critic=0.8, actor_lr=Schedule(0.0), critic_lr=Schedule(1.0),
+                             penalty=0.0, critic_bound=bound)
+        agent, s = make(config)
+        step = jax.jit(agent.step)
+        for _ in range(300):
+            s, _, m = step(s, jnp.ones(3), 1.0, F, F, jnp.ones(3))
+        return s.skips_total, float(m[STEP_METRICS.index("value")])
+
+    skips, value = run(None)
+    assert skips > 0 or not abs(value - 10.0) < 1.0, (skips, value)
+    skips, value = run(2.0)
+    assert skips == 0 and value == pytest.approx(10.0, abs=0.5)
+
+
+def test_the_bound_is_for_sgd_only():
+    with pytest.raises(ValueError, match="SGD only"):
+        make(AgentConfig(adam=True, actor_bound=2.0))[0].rule_actor

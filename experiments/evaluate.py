@@ -1,6 +1,7 @@
-"""Evaluate a policy (pretrained or fine-tuned) with its mode action, without learning.
+"""Evaluate a policy (pretrained or fine-tuned) with its mode action (or sampled actions), without learning.
 
     python experiments/evaluate.py --checkpoint checkpoints/pretrain/lru_0.eqx --out metrics/eval/lru_0.json
+    python experiments/evaluate.py --checkpoint checkpoints/pretrain/lru_0.eqx --out ... --sample-seed 1
     python experiments/evaluate.py --task linetracking --checkpoint ... --out ... --laps 3 --log runs/eval.mcap
 
 CarRacing: one episode on each of the fixed, unseen evaluation tracks. LineTracking: `--laps` consecutive
@@ -13,6 +14,7 @@ import argparse
 import json
 from pathlib import Path
 
+import jax
 import numpy as np
 from tqdm import tqdm
 
@@ -44,6 +46,9 @@ def main(argv=None):
     parser.add_argument("--laps", type=int, default=3, help="LineTracking: consecutive laps")
     parser.add_argument("--seed", type=int, default=0, help="LineTracking: noise seed")
     parser.add_argument("--log", type=Path, help="LineTracking: MCAP run log to write")
+    parser.add_argument("--sample-seed", type=int, default=None,
+                        help="sample the actions (what on-policy fine-tuning executes) with this seed instead of "
+                             "taking the mode (the paper's evaluation)")
     add_task_arguments(parser)
     args = parser.parse_args(argv)
 
@@ -55,13 +60,16 @@ def main(argv=None):
     seeds = args.tracks if args.task == "carracing" else [args.seed] + [None] * (args.laps - 1)
     results = []
     try:
-        for seed in tqdm(seeds, desc="evaluate", unit="episode"):
-            (r,) = evaluate(env, model.actor, spec.policy, [seed], encode=model.encode, record=task.record)
+        for i, seed in enumerate(tqdm(seeds, desc="evaluate", unit="episode")):
+            key = None if args.sample_seed is None else jax.random.fold_in(jax.random.PRNGKey(args.sample_seed), i)
+            (r,) = evaluate(env, model.actor, spec.policy, [seed], encode=model.encode, record=task.record,
+                            sample_key=key)
             results.append(r)
     finally:
         env.close()
     rows = [summarise(args.task, r) for r in results]
     summary = {"checkpoint": str(args.checkpoint), "cell": spec.cell, "stage": meta.get("stage"), "task": args.task,
+               "actions": "mode" if args.sample_seed is None else f"sampled (seed {args.sample_seed})",
                "episodes": rows, "median_return": float(np.median([r["return"] for r in rows])),
                "total_return": float(np.sum([r["return"] for r in rows]))}
     if args.task == "carracing":

@@ -121,6 +121,13 @@ def test_pipeline_demos_pretrain_evaluate_finetune_resume(tmp_path):
     ev = json.loads((tmp_path / "eval.json").read_text())
     assert ev["episodes"][0]["steps"] == 30 and np.isfinite(ev["median_return"])
     assert np.load(tmp_path / "traj.npz")["episode_0"].shape == (30, 7)
+    actions = lambda file: np.load(file)["episode_0"][:, 4:]  # steer, gas, brake applied
+    for name, extra in (("mode2", []), ("sampled", ["--sample-seed", "1"])):
+        evaluate_cmd.main(["--checkpoint", str(ckpt), "--out", str(tmp_path / f"{name}.json"), "--tracks", "10001",
+                           "--lap-steps", "30", "--trajectories", str(tmp_path / f"{name}.npz"), *extra])
+    assert json.loads((tmp_path / "sampled.json").read_text())["actions"] == "sampled (seed 1)"
+    np.testing.assert_array_equal(actions(tmp_path / "mode2.npz"), actions(tmp_path / "traj.npz"))  # the mode
+    assert not np.array_equal(actions(tmp_path / "sampled.npz"), actions(tmp_path / "traj.npz"))
 
     # fine-tuning killed in the middle of lap 2, then resumed by rerunning the command
     run = tmp_path / "ft"

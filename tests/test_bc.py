@@ -1,5 +1,6 @@
 """Behaviour cloning: the kept epoch and the treatment of actions on the box boundary."""
 
+import functools
 from dataclasses import replace
 
 import jax
@@ -53,6 +54,7 @@ def test_keep_best_returns_the_epoch_with_the_lowest_validation_loss():
 PEDAL_BOX = ((-1.0, 0.0, 0.0), (1.0, 1.0, 1.0))  # CarRacing's: steer, gas, brake
 
 
+@functools.cache  # one fit per censoring, shared by the tests below
 def fit_pedal_demos(censor: tuple[str, ...] = ()):
     """BC on demos whose gas is exactly 0 in 57 % of the frames, at random (as the old scripted CarRacing
     driver's), brake never pressed; returns (policy, head outputs z along the first demo, all actions)."""

@@ -94,4 +94,5 @@ def test_linetracking_demos_pretrain_evaluate_finetune_with_a_killed_run(tmp_pat
 
     table = subprocess.run([sys.executable, "-m", "rtrrl.logs.laps", str(run / "log.mcap")], env=env,
                            capture_output=True, text=True, check=True)
-    assert table.stdout.startswith("lap") and "damaged" in table.stderr
+    header, columns = table.stdout.splitlines()[:2]  # the first pose's log time, then the table
+    assert header.startswith("times in s since the first pose") and columns.startswith("lap") and "damaged" in table.stderr

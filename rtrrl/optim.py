@@ -7,8 +7,7 @@ reference code's choice), after optional global-norm clipping of d.
 With a `bound` κ (SGD only) the step size is overshooting-bounded as in stream AC(λ) (Elsayed, Vasan and
 Mahmood 2024, "Streaming deep reinforcement learning finally works"): α_t ← α_t / max(α_t·κ·size, 1) with
 size = max(|δ|, 1)·‖e‖₁, which the agent hands over. A step then changes a linear prediction by at most
-about |δ|/κ whatever the scale of the features, so one rate serves cells whose gradients differ by orders
-of magnitude (RFLO's CT-RNN against the exact RTRL of the LRU and LrcSSM).
+about |δ|/κ, whatever the scale of the features.
 """
 
 from __future__ import annotations

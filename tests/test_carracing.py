@@ -238,3 +238,14 @@ def test_a_diverged_lap_stops_the_run_and_is_not_recorded(tmp_path):
         run.lap_done({"return": 5.0, "steps": 10, "mean_value": 0.5, "mean_restored": 0.01}, [], buffers)
     assert [json.loads(line)["lap"] for line in (tmp_path / "laps.jsonl").read_text().splitlines()] == [0]
     assert LapRun(tmp_path, laps=3, progress=False).remaining == 2  # a resumed run starts after the good lap
+
+
+def test_the_scripted_driver_stays_on_the_road_and_its_command_prints_the_returns(capsys):
+    """The demonstrator drives (a broken controller leaves the road or stands still) and says how well."""
+    from rtrrl.envs.drivers import AverageHumanDriver, drive, main
+
+    row = drive(make_carracing(0.1), AverageHumanDriver(seed=0), track=1, frames=300)
+    assert row["frames"] == 300 and not row["lap_finished"]
+    assert row["speed"] > 30.0 and row["return_standard"] > 200.0  # ≈ 90 tiles in 6 s
+    main(["--tracks", "1"])
+    assert "| 1 |" in capsys.readouterr().out

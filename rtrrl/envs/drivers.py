@@ -2,9 +2,11 @@
 
 The scripted driver reads the car's true pose (not the pixels): pure pursuit on the centreline keypoints
 with a look-ahead, steering through a reaction delay with Ornstein–Uhlenbeck steering noise, and a
-speed controller that holds a noisy, drifting target speed with proportional gas and brake pedals. It finishes laps
-but wobbles, cuts corners and drives slowly — clearly below an expert. Measured on tracks 0–3:
-standard returns 688–889 (mean ≈ 790) over 1000-frame episodes, where an expert scores ≈ 900+.
+speed controller that holds a noisy, drifting target speed with proportional gas and brake pedals. It drives laps
+but wobbles, cuts corners and drives slowly — clearly below an expert. Measured with
+`python -m rtrrl.envs.drivers` (driver seed 0, 1000-frame episodes): standard returns 682–874 on tracks 0–3
+(mean 785) and 709 / 711 / 896 on the evaluation tracks 10001–10003, speed ≈ 44, no lap inside 1000 frames;
+an expert scores ≈ 900+.
 """
 
 from __future__ import annotations
@@ -91,3 +93,46 @@ class KeyboardDriver:
             np.float32,
         )
         return self.action
+
+
+def drive(env: gym.Env, driver, track: int, frames: int = 1000) -> dict:
+    """One episode of `driver` on `track`: modified and standard return, frames, lap finished, mean speed."""
+    env.reset(seed=track)
+    driver.reset(env)
+    ret = standard = speed = 0.0
+    for frame in range(1, frames + 1):
+        _, reward, terminated, truncated, info = env.step(driver(env))
+        ret, standard = ret + reward, standard + info["reward_standard"]
+        speed += np.linalg.norm(np.asarray(env.unwrapped.car.hull.linearVelocity))
+        if terminated or truncated:
+            break
+    return {"track": track, "return": ret, "return_standard": standard, "frames": frame,
+            "lap_finished": bool(info.get("lap_finished", 0.0)), "speed": speed / frame}
+
+
+def main(argv=None):
+    import argparse
+
+    from rtrrl.envs.carracing import add_renderer_argument, make_carracing
+
+    parser = argparse.ArgumentParser(description="Drive the scripted average human on CarRacing tracks and print "
+                                     "its returns (how good the demonstrations are).")
+    parser.add_argument("--tracks", type=int, nargs="+", default=[0, 1, 2, 3, 4, 10001, 10002, 10003])
+    parser.add_argument("--seed", type=int, default=0, help="driver seed (noise)")
+    parser.add_argument("--penalty-k", type=float, default=0.1)
+    add_renderer_argument(parser)
+    args = parser.parse_args(argv)
+    env = make_carracing(args.penalty_k, renderer=args.renderer)
+    rows = [drive(env, AverageHumanDriver(seed=args.seed), track) for track in args.tracks]
+    env.close()
+    print("| track | modified | standard | frames | lap finished | speed |\n|---|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['track']} | {r['return']:.0f} | {r['return_standard']:.0f} | {r['frames']} | "
+              f"{'yes' if r['lap_finished'] else 'no'} | {r['speed']:.1f} |")
+    print(f"median modified {np.median([r['return'] for r in rows]):.0f}, standard "
+          f"{np.median([r['return_standard'] for r in rows]):.0f}; {sum(r['lap_finished'] for r in rows)} of "
+          f"{len(rows)} laps finished")
+
+
+if __name__ == "__main__":
+    main()

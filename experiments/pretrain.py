@@ -18,7 +18,8 @@ import jax
 from tqdm import tqdm
 
 from rtrrl.cells import CELLS
-from rtrrl.checkpoint import ModelSpec, save_model
+from rtrrl.checkpoint import save_model
+from rtrrl.model import ModelSpec
 from rtrrl.data.checked_npz import DemoFormatError
 from rtrrl.tasks import TASKS
 from rtrrl.envs.carracing import SELECT_SEEDS, add_renderer_argument, make_carracing

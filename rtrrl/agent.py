@@ -31,6 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from rtrrl.flat import Buffers, Flattener
+from rtrrl.model import build_network
 from rtrrl.networks import RecurrentNet
 from rtrrl.optim import Schedule, UpdateRule
 from rtrrl.policy import TanhGaussian
@@ -178,16 +179,11 @@ class Agent:
 
     # -- construction -----------------------------------------------------------------------------
     def new_actor(self, key, dtype=jnp.float32) -> RecurrentNet:
-        return RecurrentNet.build(
-            self.cell, self.obs_size, self.hidden_size, 2 * self.policy.action_size, key=key,
-            readout_scale=0.1, dtype=dtype, **dict(self.cell_options),
-        )
+        return build_network(self.cell, self.obs_size, self.hidden_size, 2 * self.policy.action_size, key,
+                             self.cell_options, dtype)
 
     def new_critic(self, key, dtype=jnp.float32) -> RecurrentNet:
-        return RecurrentNet.build(
-            self.cell, self.obs_size, self.hidden_size, 1, key=key, readout_scale=0.1, dtype=dtype,
-            **dict(self.cell_options),
-        )
+        return build_network(self.cell, self.obs_size, self.hidden_size, 1, key, self.cell_options, dtype)
 
     def init(self, key, actor: RecurrentNet | None = None, dtype=jnp.float32) -> AgentState:
         """A fresh agent state; `actor` is a pretrained actor to fine-tune (θ_pre = its parameters)."""

@@ -165,7 +165,7 @@ def bench_linetracking(hidden: int, steps: int, cells=("ctrnn", "lru", "lrcssm")
     encoder inside the jitted step), driven by `rtrrl.train.online.run_online` (the fine-tuning code path)."""
     import tempfile
 
-    from rtrrl.checkpoint import ModelSpec
+    from rtrrl.model import ModelSpec
     from rtrrl.envs.line_tracking import ACTION_HIGH, ACTION_LOW, FRAME_SHAPE, LineTracking, LineTrackingConfig
     from rtrrl.logs.writer import McapRecorder
     from rtrrl.policy import action_scale
@@ -248,7 +248,8 @@ def bench_carracing_finetune(laps: int, checkpoint: Path | None) -> tuple[list[d
     untrained. Returns (rows, the model used)."""
     import tempfile
 
-    from rtrrl.checkpoint import ModelSpec, load_model
+    from rtrrl.checkpoint import load_model
+    from rtrrl.model import ModelSpec
     from rtrrl.config import FinetuneConfig
     from rtrrl.envs.carracing import FINETUNE_SEED, make_carracing
     from rtrrl.tasks import TASKS

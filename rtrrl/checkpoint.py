@@ -1,4 +1,4 @@
-"""Model checkpoints: the architecture (`ModelSpec`) and the weights, in one file.
+"""Model checkpoints: the architecture (`rtrrl.model.ModelSpec`) and the weights, in one file.
 
 File layout: 8-byte little-endian header length, a UTF-8 JSON header {"format", "spec", "meta"}, then
 `equinox.tree_serialise_leaves` bytes. Loading rebuilds the model skeleton from the stored spec, so a
@@ -10,19 +10,15 @@ from __future__ import annotations
 
 import io
 import json
-import math
 import struct
-from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from rtrrl.autoencoder import ConvEncoder, PooledDecoder
-from rtrrl.networks import RecurrentNet
-from rtrrl.policy import TanhGaussian, action_scale
-from rtrrl.train.bc import BCModel
+from rtrrl.model import BCModel, ModelSpec
+from rtrrl.policy import action_scale
 
 FORMAT = "rtrrl-model-v2"
 #: v1 squashed the policy onto the environment's (asymmetric) box; v2 onto the symmetric m·tanh(u).
@@ -31,54 +27,6 @@ OLD_BOX_FORMAT = "rtrrl-model-v1"
 
 class CheckpointError(ValueError):
     """A checkpoint that is missing, corrupt, or written for another architecture."""
-
-
-@dataclass(frozen=True)
-class ModelSpec:
-    """Everything needed to rebuild a policy model: encoder/decoder (for frames) and the recurrent actor."""
-
-    cell: str
-    hidden: int
-    action_scale: tuple[float, ...]  # m: the policy acts a = m ⊙ tanh(u) (rtrrl.policy)
-    obs_shape: tuple[int, ...]  # (H, W, C) frames get a CNN autoencoder; (D,) vectors go in directly
-    latent: int = 32
-    pool: int = 4
-    cell_options: dict = field(default_factory=dict)
-    obs_max: float = 255.0  # integer observations are divided by this (1 for binary event frames)
-
-    @property
-    def uses_frames(self) -> bool:
-        return len(self.obs_shape) == 3
-
-    @property
-    def policy(self) -> TanhGaussian:
-        return TanhGaussian(tuple(self.action_scale))
-
-    @property
-    def input_size(self) -> int:
-        return self.latent if self.uses_frames else int(math.prod(self.obs_shape))
-
-    def build(self, key: jax.Array) -> BCModel:
-        k_enc, k_dec, k_actor = jax.random.split(key, 3)
-        actor = RecurrentNet.build(
-            self.cell, self.input_size, self.hidden, 2 * len(self.action_scale), key=k_actor, readout_scale=0.1,
-            **self.cell_options,
-        )
-        if not self.uses_frames:
-            return BCModel(actor, int_scale=1.0 / self.obs_max)
-        frame = tuple(self.obs_shape)
-        return BCModel(actor, ConvEncoder(frame, self.latent, key=k_enc),
-                       PooledDecoder(self.latent, frame, key=k_dec, pool=self.pool), int_scale=1.0 / self.obs_max)
-
-    def to_json(self) -> dict:
-        return asdict(self)
-
-    @classmethod
-    def from_json(cls, data: dict) -> "ModelSpec":
-        data = dict(data)
-        for name in ("action_scale", "obs_shape"):
-            data[name] = tuple(data[name])
-        return cls(**data)
 
 
 def _all_finite(tree) -> bool:

@@ -8,10 +8,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from rtrrl.networks import RecurrentNet
 from rtrrl.tasks import TASKS
 from rtrrl.policy import TanhGaussian
-from rtrrl.train.bc import BCConfig, BCModel, actions_to_u, bc_targets, recording_states, train_bc, window_loss, windows
+from rtrrl.model import BCModel, build_network
+from rtrrl.train.bc import BCConfig, actions_to_u, bc_targets, recording_states, train_bc, window_loss, windows
 
 POLICY = TanhGaussian((1.0,))
 
@@ -37,7 +37,7 @@ def val_loss(model, demos, config):
 
 def test_keep_best_returns_the_epoch_with_the_lowest_validation_loss():
     demos = noisy_demos()
-    actor = RecurrentNet.build("lru", 3, 32, 2, key=jax.random.PRNGKey(0), readout_scale=0.1)
+    actor = build_network("lru", 3, 32, 2, jax.random.PRNGKey(0))
     config = BCConfig(epochs=25, lr=3e-2, seq_len=16, batch_size=2, val_fraction=0.25)
     last, history = train_bc(BCModel(actor), POLICY, demos, config, key=jax.random.PRNGKey(1))
     best, history_best = train_bc(BCModel(actor), POLICY, demos, replace(config, keep_best=True),
@@ -66,7 +66,7 @@ def fit_pedal_demos(censor: tuple[str, ...] = ()):
         gas = np.where(rng.random(128) < 0.57, 0.0, 0.5)
         demos.append((obs, np.stack([steer, gas, np.zeros(128)], axis=1).astype(np.float32)))
     policy = TanhGaussian.for_box(*PEDAL_BOX)
-    actor = RecurrentNet.build("lru", 3, 16, 6, key=jax.random.PRNGKey(0), readout_scale=0.1)
+    actor = build_network("lru", 3, 16, 6, jax.random.PRNGKey(0))
     config = BCConfig(epochs=60, lr=1e-2, seq_len=32, batch_size=4, val_fraction=0.0,
                       censor_low=TASKS["carracing"].censor_low(censor))
     model, _ = train_bc(BCModel(actor), policy, demos, config, key=jax.random.PRNGKey(1))

@@ -182,7 +182,7 @@ def test_pipeline_demos_pretrain_evaluate_finetune_resume(tmp_path):
 
 
 def test_checkpoints_refuse_non_finite_weights(tmp_path):
-    from rtrrl.checkpoint import ModelSpec
+    from rtrrl.model import ModelSpec
 
     spec = ModelSpec("lru", 4, (1.0,), (3,))
     model = spec.build(jax.random.PRNGKey(0))

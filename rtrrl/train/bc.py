@@ -40,7 +40,6 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from rtrrl.networks import RecurrentNet
 from rtrrl.policy import TanhGaussian
 
 
@@ -75,28 +74,6 @@ class BCConfig:
             raise ValueError("select_from and select_every must be ≥ 1")
         if not 0.0 <= self.val_fraction < 1.0:
             raise ValueError(f"val_fraction must be in [0, 1), got {self.val_fraction}")
-
-
-class BCModel(eqx.Module):
-    """Optional encoder (o → x) and decoder around the recurrent actor.
-
-    A decoder provides `reconstruction_error(o, x)` (e.g. `rtrrl.autoencoder.PooledDecoder`). Integer
-    observations are scaled by `int_scale` (1/255 for 8-bit camera frames, 1 for binary event frames).
-    """
-
-    actor: RecurrentNet
-    encoder: eqx.Module | None = None
-    decoder: eqx.Module | None = None
-    int_scale: float = eqx.field(static=True, default=1.0 / 255.0)
-
-    def prepare(self, obs: jax.Array) -> jax.Array:
-        """Observation → float32 model input (integers scaled by `int_scale`, floats unchanged)."""
-        obs = jnp.asarray(obs)
-        return obs.astype(jnp.float32) * self.int_scale if jnp.issubdtype(obs.dtype, jnp.integer) else obs
-
-    def encode(self, obs: jax.Array) -> jax.Array:
-        obs = self.prepare(obs)
-        return obs if self.encoder is None else self.encoder(obs)
 
 
 def actions_to_u(policy: TanhGaussian, actions: np.ndarray, margin: float) -> np.ndarray:

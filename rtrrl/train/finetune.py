@@ -28,9 +28,9 @@ import numpy as np
 from tqdm import tqdm
 
 from rtrrl.agent import Agent, AgentConfig, CompiledAgent
-from rtrrl.checkpoint import ModelSpec, save_model
+from rtrrl.checkpoint import save_model
 from rtrrl.flat import Buffers
-from rtrrl.train.bc import BCModel
+from rtrrl.model import BCModel, ModelSpec
 from rtrrl.train.online import run_online
 
 

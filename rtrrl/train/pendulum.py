@@ -18,7 +18,8 @@ import numpy as np
 from rtrrl.agent import Agent, AgentConfig
 from rtrrl.envs.pendulum import TimidSwinger, demonstrations, masked_pendulum
 from rtrrl.optim import Schedule
-from rtrrl.train.bc import BCConfig, BCModel, train_bc
+from rtrrl.model import BCModel
+from rtrrl.train.bc import BCConfig, train_bc
 from rtrrl.train.evaluate import evaluate
 from rtrrl.train.online import run_online
 

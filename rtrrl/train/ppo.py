@@ -30,6 +30,7 @@ import numpy as np
 import optax
 
 from rtrrl.flat import Flattener
+from rtrrl.model import build_network
 from rtrrl.networks import RecurrentNet
 from rtrrl.policy import TanhGaussian
 from rtrrl.train.finetune import LapRun, frozen_encoder
@@ -259,8 +260,7 @@ def ppo_finetune(
     """
     ppo = PPO(spec.policy, config, frozen_encoder(model))
     k_critic, k_run = jax.random.split(jax.random.PRNGKey(seed))
-    critic = RecurrentNet.build(spec.cell, spec.input_size, spec.hidden, 1, key=k_critic, readout_scale=0.1,
-                                **spec.cell_options)
+    critic = build_network(spec.cell, spec.input_size, spec.hidden, 1, k_critic, spec.cell_options)
     state = ppo.init(k_run, model.actor, critic)
     flat = Flattener.of(state)
     run = LapRun(folder, laps, env=env, step_counter=step_counter, desc=f"ppo {spec.cell}", on_lap=on_lap,

@@ -17,13 +17,15 @@ both networks at x_start (states can overflow while the parameters stay finite);
 in a row the parameters return to the last good snapshot (taken at every clean episode end) and all
 states and traces reset.
 
-`Agent` is static configuration; `AgentState` is one PyTree; `Agent.compile` gives the per-step functions
+`Agent.step` runs in three phases (docs/design.md § The agent step): `td_update` proposes the new parameters,
+optimiser states and traces; the guard (`rtrrl.guard.FiniteGuard`) keeps or rejects them; `continue_or_restart`
+advances both networks. `Agent` is static configuration; `AgentState` is one PyTree; `Agent.compile` gives the per-step functions
 over flat buffers (two arrays in, two out) that the fine-tuning loop calls.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 import jax
@@ -31,6 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from rtrrl.flat import Buffers, Flattener
+from rtrrl.guard import FiniteGuard, GuardState, all_finite
 from rtrrl.model import build_network
 from rtrrl.networks import RecurrentNet
 from rtrrl.optim import Schedule, UpdateRule
@@ -50,8 +53,8 @@ class AgentConfig:
     gamma: float = 0.99
     lambda_actor: float = 0.95
     lambda_critic: float = 0.95
-    actor_lr: Schedule = field(default_factory=lambda: Schedule(1e-6))
-    critic_lr: Schedule = field(default_factory=lambda: Schedule(1e-5))
+    actor_lr: Schedule = Schedule(1e-6)
+    critic_lr: Schedule = Schedule(1e-5)
     entropy: float = 0.0
     penalty: float = 1e-5
     penalty_eps: float | None = None  # None: β‖Δθ‖²; else β·sqrt(‖Δθ‖² + ε²), the un-squared norm
@@ -74,8 +77,7 @@ class AgentConfig:
                 raise ValueError(f"{name} must be ≥ 0, got {getattr(self, name)}")
         if self.feedback not in ("random", "readout"):
             raise ValueError(f"feedback must be 'random' or 'readout', got {self.feedback!r}")
-        if self.max_skips < 1:
-            raise ValueError(f"max_skips must be ≥ 1, got {self.max_skips}")
+        FiniteGuard(self.max_skips)  # raises for max_skips < 1
 
 
 class Recurrent(NamedTuple):
@@ -104,20 +106,45 @@ class AgentState(NamedTuple):
     discount: jax.Array  # I (1 unless discount_accumulator)
     key: jax.Array
     step: jax.Array  # int32: updates applied so far
-    skips_in_row: jax.Array  # int32
-    skips_total: jax.Array  # int32
-    restores: jax.Array  # int32
+    guard: GuardState  # skips of non-finite updates, restores of the good parameters
+
+    @property
+    def skips_in_row(self) -> jax.Array:
+        return self.guard.skips_in_row
+
+    @property
+    def skips_total(self) -> jax.Array:
+        return self.guard.skips_total
+
+    @property
+    def restores(self) -> jax.Array:
+        return self.guard.restores
+
+
+class Learned(NamedTuple):
+    """The part of the state one update changes and the guard keeps or rejects as a whole."""
+
+    actor: RecurrentNet
+    critic: RecurrentNet
+    opt_actor: PyTree
+    opt_critic: PyTree
+    e_actor: RecurrentNet
+    e_critic: RecurrentNet
+
+
+class Proposal(NamedTuple):
+    """The TD update's result: the proposed `Learned` values, δ, v̂_t, the actor's step size, and the critic's
+    continuation at x_{t+1} (at the pre-update parameters)."""
+
+    learned: Learned
+    td: jax.Array
+    v_now: jax.Array
+    lr_actor: jax.Array
+    critic_next: Recurrent
 
 
 def _zeros(tree):
     return jax.tree.map(jnp.zeros_like, tree)
-
-
-def _tree_all_finite(tree) -> jax.Array:
-    """Whether every entry of every leaf is finite: one reduction over the leaves laid end to end. (One
-    reduction per leaf is one or two kernels per leaf, ≈ 65 of the LRU step's ≈ 320; a reduction over the
-    concatenated per-leaf flags is split back into those by XLA, so the values are concatenated.)"""
-    return jnp.all(jnp.isfinite(jnp.concatenate([jnp.ravel(leaf) for leaf in jax.tree.leaves(tree)])))
 
 
 def _tree_l1(tree) -> jax.Array:
@@ -172,6 +199,10 @@ class Agent:
         return UpdateRule(c.actor_lr, adam=c.adam, clip_norm=c.clip_norm, bound=c.actor_bound)
 
     @property
+    def guard(self) -> FiniteGuard:
+        return FiniteGuard(self.config.max_skips)
+
+    @property
     def rule_critic(self) -> UpdateRule:
         c = self.config
         adam = c.adam if c.critic_adam is None else c.critic_adam
@@ -202,7 +233,7 @@ class Agent:
             e_actor=_zeros(actor), e_critic=_zeros(critic),
             opt_actor=self.rule_actor.init(actor), opt_critic=self.rule_critic.init(critic),
             u=jnp.zeros(self.policy.action_size, dtype), discount=jnp.ones((), dtype), key=k_run,
-            step=i32(0), skips_in_row=i32(0), skips_total=i32(0), restores=i32(0),
+            step=i32(0), guard=GuardState.init(),
         )
 
     # -- pieces of the step ---------------------------------------------------------------------
@@ -261,17 +292,11 @@ class Agent:
         norm = jnp.sqrt(sum(jnp.sum(d**2) for d in jax.tree.leaves(diff)) + c.penalty_eps**2)
         return jax.tree.map(lambda d: c.penalty * d / norm, diff)
 
-    # -- the step ---------------------------------------------------------------------------------
-    def step(self, s: AgentState, x_next, reward, terminated, truncated, x_start, batch_axis: str | None = None):
-        """One RTRRL update for the transition into x_next; returns (state, next action, metrics).
-
-        `batch_axis`: the vmap axis name when several agents step together (see `cond_or_select`).
-        """
+    # -- the step: TD update → proposal, guard, continue or restart ---------------------------------
+    def td_update(self, s: AgentState, x_next, reward, terminated) -> Proposal:
+        """The TD(λ) update of the module docstring, at the current parameters, before the guard sees it."""
         c = self.config
-        done = jnp.logical_or(terminated, truncated)
-        # forward passes at the current parameters
         critic_next = self._advance(s.critic, s.critic_rec, x_next, False)
-        states_ok = _tree_all_finite((s.actor_rec, critic_next))
         v_now, v_next = s.critic_rec.z[0], critic_next.z[0]
         td = reward + c.gamma * (1.0 - terminated.astype(v_next.dtype)) * v_next - v_now
         # eligibility traces
@@ -290,22 +315,14 @@ class Agent:
                                                            size(e_actor, c.actor_bound))
         critic, opt_critic, _ = self.rule_critic.apply(s.critic, d_critic, s.opt_critic, s.step,
                                                        size(e_critic, c.critic_bound))
-        actor, critic = actor.project(), critic.project()
+        learned = Learned(actor.project(), critic.project(), opt_actor, opt_critic, e_actor, e_critic)
+        return Proposal(learned, td, v_now, lr_actor, critic_next)
 
-        # the guard: a non-finite update is skipped; non-finite states or traces also restart both networks
-        ok = jnp.logical_and(states_ok, _tree_all_finite((actor, critic, td)))
-        skips_in_row = jnp.where(ok, 0, s.skips_in_row + 1)
-        restore = skips_in_row >= c.max_skips
-        keep = lambda new, old: jax.tree.map(lambda n, o: jnp.where(ok, n, o), new, old)
-        actor, critic = keep(actor, s.actor), keep(critic, s.critic)
-        opt_actor, opt_critic = keep(opt_actor, s.opt_actor), keep(opt_critic, s.opt_critic)
-        e_actor, e_critic = keep(e_actor, s.e_actor), keep(e_critic, s.e_critic)
-        actor, critic = jax.tree.map(lambda g, p: jnp.where(restore, g, p), s.good, (actor, critic))
-
-        # next time step: continue at x_next (at the pre-update parameters, like every forward pass; the
-        # critic's continuation is critic_next), or restart both networks at x_start with the parameters
-        # the next update will use (after a restore: the good ones)
-        restart = jnp.logical_or(jnp.logical_or(done, restore), ~states_ok)
+    def continue_or_restart(self, s: AgentState, actor, critic, critic_next: Recurrent, x_next, x_start, restart,
+                            batch_axis) -> tuple[Recurrent, Recurrent]:
+        """Both networks' next time step: continue at x_next (at the pre-update parameters, like every forward
+        pass; the critic's continuation is `critic_next`), or restart at x_start with the parameters the next
+        update will use (`actor`, `critic`: after a restore, the good ones)."""
         actor_rec = cond_or_select(
             restart, lambda: self._advance(actor, s.actor_rec, x_start, True),
             lambda: self._advance(s.actor, s.actor_rec, x_next, False), batch_axis,
@@ -313,8 +330,30 @@ class Agent:
         critic_rec = cond_or_select(
             restart, lambda: self._advance(critic, s.critic_rec, x_start, True), lambda: critic_next, batch_axis
         )
+        return actor_rec, critic_rec
+
+    def step(self, s: AgentState, x_next, reward, terminated, truncated, x_start, batch_axis: str | None = None):
+        """One RTRRL update for the transition into x_next; returns (state, next action, metrics).
+
+        `batch_axis`: the vmap axis name when several agents step together (see `cond_or_select`).
+        """
+        c = self.config
+        done = jnp.logical_or(terminated, truncated)
+        proposal = self.td_update(s, x_next, reward, terminated)
+        td, new = proposal.td, proposal.learned
+
+        # the guard: a non-finite update is skipped; non-finite states or traces also restart both networks
+        states_ok = all_finite((s.actor_rec, proposal.critic_next))
+        ok = jnp.logical_and(states_ok, all_finite((new.actor, new.critic, td)))
+        current = Learned(s.actor, s.critic, s.opt_actor, s.opt_critic, s.e_actor, s.e_critic)
+        kept, restore, guard = self.guard.apply(ok, new, current, s.guard)
+        actor, critic = jax.tree.map(lambda g, p: jnp.where(restore, g, p), s.good, (kept.actor, kept.critic))
+
+        restart = jnp.logical_or(jnp.logical_or(done, restore), ~states_ok)
+        actor_rec, critic_rec = self.continue_or_restart(s, actor, critic, proposal.critic_next, x_next, x_start,
+                                                         restart, batch_axis)
         clear = lambda tree: jax.tree.map(lambda t: jnp.where(restart, jnp.zeros_like(t), t), tree)
-        e_actor, e_critic = clear(e_actor), clear(e_critic)
+        e_actor, e_critic = clear(kept.e_actor), clear(kept.e_critic)
         good = jax.tree.map(
             lambda new, old: jnp.where(jnp.logical_and(done, ok), new, old), (actor, critic), s.good
         )
@@ -322,15 +361,15 @@ class Agent:
 
         s = s._replace(
             actor=actor, critic=critic, good=good, actor_rec=actor_rec, critic_rec=critic_rec,
-            e_actor=e_actor, e_critic=e_critic, opt_actor=opt_actor, opt_critic=opt_critic, discount=discount,
-            step=s.step + ok.astype(jnp.int32), skips_in_row=jnp.where(restore, 0, skips_in_row),
-            skips_total=s.skips_total + (~ok).astype(jnp.int32), restores=s.restores + restore.astype(jnp.int32),
+            e_actor=e_actor, e_critic=e_critic, opt_actor=kept.opt_actor, opt_critic=kept.opt_critic,
+            discount=discount, step=s.step + ok.astype(jnp.int32), guard=guard,
         )
         u, key = self._sample(s, actor_rec)
         s = s._replace(u=u, key=key)
         distance = jnp.sqrt(sum(jnp.sum((a - p) ** 2) for a, p in zip(jax.tree.leaves(actor), jax.tree.leaves(s.actor_pre))))
         metrics = jnp.concatenate([
-            jnp.stack([td, v_now, self.policy.entropy(s.actor_rec.z), (~ok), restore, lr_actor, done, distance]),
+            jnp.stack([td, proposal.v_now, self.policy.entropy(s.actor_rec.z), (~ok), restore, proposal.lr_actor,
+                       done, distance]),
             self.policy.split(s.actor_rec.z)[1],
         ]).astype(td.dtype)
         return s, self._action(u), metrics

@@ -15,8 +15,8 @@ from pathlib import Path
 
 import equinox as eqx
 import jax
-import jax.numpy as jnp
 
+from rtrrl.guard import all_finite
 from rtrrl.model import BCModel, ModelSpec
 from rtrrl.policy import action_scale
 
@@ -29,12 +29,8 @@ class CheckpointError(ValueError):
     """A checkpoint that is missing, corrupt, or written for another architecture."""
 
 
-def _all_finite(tree) -> bool:
-    return all(bool(jnp.all(jnp.isfinite(leaf))) for leaf in jax.tree.leaves(eqx.filter(tree, eqx.is_inexact_array)))
-
-
 def save_model(path: Path, spec: ModelSpec, model: BCModel, meta: dict | None = None) -> Path:
-    if not _all_finite(model):
+    if not bool(all_finite(eqx.filter(model, eqx.is_inexact_array))):
         raise FloatingPointError(f"refusing to write non-finite weights to {path}")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -24,10 +24,14 @@ from pathlib import Path
 
 import numpy as np
 
-from pretrain import add_bc_arguments, add_model_arguments, bc_config, check_censor, model_spec, selection_score
+from common import ENV_FLAGS, add_groups
+from pretrain import add_pretrain_arguments, options_of
 
 from rtrrl.cells import CELLS
+from rtrrl.cli import add_params_arguments, params_from_args
+from rtrrl.config import flatten, params_to_dict
 from rtrrl.envs.carracing import EVAL_SEEDS
+from rtrrl.tasks import DEFAULT_TASK, TASKS
 
 ACTIONS = ("steer", "gas", "brake")
 
@@ -39,19 +43,22 @@ def record_demos(folder: Path, episodes: int, frames: int, driver_seed: int) -> 
                 "--seed", str(driver_seed)])
 
 
-RESUMABLE = ("cells", "seeds", "jobs", "out", "renderer")  # may change between invocations of one study (same frames)
+RESUMABLE = ("cells", "seeds", "jobs", "out")  # may change between invocations of one study (same frames)
+STUDIED = ("model", "pretrain", "env.penalty_k")  # the params keys a study's runs depend on (env.renderer: not)
 
 
 def study_settings(args: argparse.Namespace) -> dict:
-    """What every run of a study shares: the arguments (but RESUMABLE) and the scripted driver's settings."""
+    """What every run of a study shares: its arguments (but RESUMABLE), the params keys STUDIED, and the
+    scripted driver's settings."""
     from dataclasses import asdict
 
     from rtrrl.envs.drivers import AverageHumanDriver
 
     driver = asdict(AverageHumanDriver(seed=args.driver_seed))
     driver.pop("rng", None)
-    fixed = {k: v for k, v in vars(args).items() if k not in RESUMABLE}
-    return json.loads(json.dumps({**fixed, "driver": driver}))
+    own = {k: v for k, v in vars(args).items() if k in OWN_ARGUMENTS and k not in RESUMABLE}
+    studied = {k: v for k, v in flatten(params_to_dict(args.params)).items() if k.startswith(STUDIED)}
+    return json.loads(json.dumps({**own, **studied, "driver": driver}, default=str))
 
 
 def check_resumable(out: Path, settings: dict) -> None:
@@ -110,25 +117,25 @@ def run_one(cell: str, seed: int, args: argparse.Namespace) -> dict:
     import jax
 
     from rtrrl.checkpoint import save_model
-    from rtrrl.envs.carracing import make_carracing, trajectory_point
-    from rtrrl.tasks import TASKS
+    from rtrrl.envs.carracing import trajectory_point
+    from rtrrl.stages import bc_config, model_spec, selection_score
     from rtrrl.train.bc import train_bc
     from rtrrl.train.evaluate import evaluate
 
     started = time.perf_counter()
-    episodes = TASKS["carracing"].load_demos(args.out / "demos")
-    args = argparse.Namespace(**{**vars(args), "cell": cell, "task": "carracing"})
-    spec = model_spec(args, episodes[0][0].shape[1:])
+    task, params, options = TASKS[DEFAULT_TASK], args.params, options_of(args)
+    episodes = task.load_demos(args.out / "demos")
+    spec = model_spec(params.model, task, cell, episodes[0][0].shape[1:])
     key_model, key_train = jax.random.split(jax.random.PRNGKey(seed))
-    score, select_env = selection_score(args, spec)
-    model, history = train_bc(spec.build(key_model), spec.policy, episodes, bc_config(args), key=key_train,
-                              score=score)
+    score, select_env = selection_score(params, task, options, spec)
+    model, history = train_bc(spec.build(key_model), spec.policy, episodes, bc_config(params, task, options),
+                              key=key_train, score=score)
     if select_env is not None:
         select_env.close()
     trained = time.perf_counter()
     save_model(args.out / "checkpoints" / f"{cell}_{seed}.eqx", spec, model, {"stage": "clone_study", "seed": seed,
                                                                                 "history": history})
-    env = make_carracing(args.penalty_k, renderer=args.renderer)
+    env = task.make_env(params)
     common = dict(encode=model.encode, record=trajectory_point)
     mode = evaluate(env, model.actor, spec.policy, args.tracks, **common)
     sampled = evaluate(env, model.actor, spec.policy, args.tracks, sample_key=jax.random.PRNGKey(1000 + seed), **common)
@@ -184,26 +191,36 @@ def summarise(runs: list[dict], cells: list[str]) -> tuple[dict, str]:
     return summary, "\n".join(lines)
 
 
+#: The study's own arguments (the others set params keys).
+OWN_ARGUMENTS = ("cells", "seeds", "out", "tracks", "demo_episodes", "demo_frames", "driver_seed", "jobs",
+                 "action_margin", "carry_state", "select_by", "select_tracks", "select_laps")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--cells", nargs="+", choices=sorted(CELLS), default=["ctrnn", "lru", "lrcssm"])
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
     parser.add_argument("--out", type=Path, default=Path("reports/clone_study"))
     parser.add_argument("--tracks", type=int, nargs="+", default=list(EVAL_SEEDS), help="evaluation track seeds")
-    parser.add_argument("--penalty-k", type=float, default=0.1, help="centreline penalty factor k")
     parser.add_argument("--demo-episodes", type=int, default=3)
     parser.add_argument("--demo-frames", type=int, default=1000)
     parser.add_argument("--driver-seed", type=int, default=0)
     parser.add_argument("--jobs", type=int, default=2, help="(cell, seed) runs side by side, one core each")
-    add_model_arguments(parser)
-    add_bc_arguments(parser)
+    add_params_arguments(parser)
     return parser
 
 
-def main(argv=None):
+def parse_args(argv=None) -> argparse.Namespace:
+    """The arguments, with `params`: the paper profile (or --params) with the flags' keys set."""
     parser = build_parser()
+    flags = add_pretrain_arguments(parser) + add_groups(parser, {"CarRacing": ENV_FLAGS["CarRacing"][:1]})
     args = parser.parse_args(argv)
-    check_censor(parser, "carracing", args.censor)
+    args.params = params_from_args(parser, args, flags, TASKS[DEFAULT_TASK])
+    return args
+
+
+def main(argv=None):
+    args = parse_args(argv)
 
     started = time.perf_counter()
     check_resumable(args.out, study_settings(args))
@@ -227,7 +244,8 @@ def main(argv=None):
     runs = [json.loads((args.out / "runs" / f"{c}_{s}.json").read_text()) for c in args.cells for s in args.seeds]
     summary, table = summarise(runs, args.cells)
     wall = time.perf_counter() - started
-    summary["settings"] = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}
+    summary["settings"] = {**study_settings(args), **{k: str(v) if isinstance(v, Path) else v
+                                                       for k, v in vars(args).items() if k in RESUMABLE}}
     summary["wall_seconds_this_invocation"] = wall
     (args.out / "clone_study.json").write_text(json.dumps(summary, indent=1))
     (args.out / "clone_study.md").write_text(table + "\n")

@@ -30,33 +30,35 @@ from rtrrl.checkpoint import load_model  # noqa: E402
 from rtrrl.config import ConfigError, load_params  # noqa: E402
 from rtrrl.logs.laps import segment_laps  # noqa: E402
 from rtrrl.logs.reader import read_run_log  # noqa: E402
-from rtrrl.tasks import TASKS  # noqa: E402
+from rtrrl.tasks import TASKS, Task  # noqa: E402
 
 
 @dataclass(frozen=True)
-class Outputs:
-    """Where one task's pipeline outputs live (the paths of experiments/stage.py)."""
+class Section:
+    """One task's part of the report: the task (its outputs' paths and labels), its cells and seeds."""
 
-    task: str
-    title: str
+    task: Task
     cells: list
     seeds: list
-    metrics: str  # "metrics" or "metrics/linetracking"
-    runs: str
-    checkpoints: str
-    demos: str
-    action_names: tuple = ("steer", "gas", "brake")
+
+    @property
+    def name(self) -> str:
+        return self.task.name
+
+    @property
+    def title(self) -> str:
+        return self.task.labels.title
 
     def laps(self, stage: str, cell: str, seed: int) -> list[dict]:
-        return read_laps(f"{self.runs}/{stage}/{cell}_{seed}/laps.jsonl")
+        return read_laps(self.task.outputs.run(stage, cell, seed) / "laps.jsonl")
+
+    def metrics(self, stage: str, cell: str, seed: int):
+        return read_json(self.task.outputs.metrics(stage, cell, seed))
 
 
-def outputs(p) -> list[Outputs]:
-    return [
-        Outputs("carracing", "CarRacing", p.cells, p.seeds, "metrics", "runs", "checkpoints/pretrain", "data/carracing/demos"),
-        Outputs("linetracking", "LineTracking", p.linetracking.cells, p.seeds, "metrics/linetracking", "runs/linetracking",
-                "checkpoints/linetracking/pretrain", "data/linetracking/demos", ("steer", "throttle", "brake")),
-    ]
+def sections_of(p) -> list[Section]:
+    """One section per task, in the order of `TASKS` (CarRacing, LineTracking)."""
+    return [Section(task, task.setting(p, "cells"), p.seeds) for task in TASKS.values()]
 
 
 def read_json(path: Path):
@@ -77,10 +79,10 @@ def band_plot(ax, curves: list[np.ndarray], label: str):
     ax.fill_between(x, median - std, median + std, alpha=0.25)
 
 
-def figure_pretraining(t: Outputs, out: Path):
+def figure_pretraining(t: Section, out: Path):
     fig, ax = plt.subplots(figsize=(5, 3.5))
     for cell in t.cells:
-        curves = [np.array([r["val_loss"] for r in read_json(f"{t.metrics}/pretrain/{cell}_{s}.json") or [] if "val_loss" in r])
+        curves = [np.array([r["val_loss"] for r in t.metrics("pretrain", cell, s) or [] if "val_loss" in r])
                   for s in t.seeds]
         curves = [c for c in curves if len(c)]
         if curves:
@@ -92,14 +94,14 @@ def figure_pretraining(t: Outputs, out: Path):
     plt.close(fig)
 
 
-def eval_values(t: Outputs, model: str, key: str = "return") -> dict[str, list[float]]:
+def eval_values(t: Section, model: str, key: str = "return") -> dict[str, list[float]]:
     """Per cell: `key` of every evaluation episode (track or lap) of every seed."""
     empty = {"episodes": []}
-    return {cell: [e[key] for s in t.seeds for e in (read_json(f"{t.metrics}/eval_{model}/{cell}_{s}.json") or empty)["episodes"]]
+    return {cell: [e[key] for s in t.seeds for e in (t.metrics(f"eval_{model}", cell, s) or empty)["episodes"]]
             for cell in t.cells}
 
 
-def figure_eval(t: Outputs, out: Path):
+def figure_eval(t: Section, out: Path):
     before, after = eval_values(t, "pretrained"), eval_values(t, "finetuned")
     fig, ax = plt.subplots(figsize=(6, 3.5))
     positions, data, labels = [], [], []
@@ -112,15 +114,14 @@ def figure_eval(t: Outputs, out: Path):
     if data:
         ax.boxplot(data, positions=positions, widths=0.7)
         ax.set_xticks(positions, labels)
-    ylabel = "evaluation return (modified)" if t.task == "carracing" else "cumulative reward per lap"
-    ax.set(ylabel=ylabel, title=f"Before / after RTRRL fine-tuning ({t.title})")
+    ax.set(ylabel=t.task.labels.eval_return, title=f"Before / after RTRRL fine-tuning ({t.title})")
     fig.tight_layout()
     fig.savefig(out / "eval_boxplot.png", dpi=120)
     plt.close(fig)
     return before, after
 
 
-def figure_finetune(t: Outputs, out: Path, stage: str, title: str, key: str = "return", ylabel="cumulative reward per lap"):
+def figure_finetune(t: Section, out: Path, stage: str, title: str, key: str = "return", ylabel="cumulative reward per lap"):
     fig, ax = plt.subplots(figsize=(5, 3.5))
     for cell in t.cells:
         curves = [np.array([lap.get(key, 0.0) for lap in t.laps(stage, cell, s)]) for s in t.seeds]
@@ -134,9 +135,9 @@ def figure_finetune(t: Outputs, out: Path, stage: str, title: str, key: str = "r
     plt.close(fig)
 
 
-def figure_trajectories(t: Outputs, out: Path):
+def figure_trajectories(t: Section, out: Path):
     cell, seed = t.cells[-1], t.seeds[0]
-    path = Path(f"{t.runs}/finetune/{cell}_{seed}/laps.npz")
+    path = t.task.outputs.run("finetune", cell, seed) / "laps.npz"
     if not path.exists():
         return
     with np.load(path) as data:
@@ -147,7 +148,7 @@ def figure_trajectories(t: Outputs, out: Path):
         ax.plot(trace[:, 0], trace[:, 1], color=color, lw=1, label=f"lap {i}")
         off = trace[:, 2] < 0.5
         ax.scatter(trace[off, 0], trace[off, 1], color="red", s=3)
-    off = "off road" if t.task == "carracing" else "off the line"
+    off = t.task.labels.off_trace
     ax.set(title=f"Fine-tuning laps ({cell}, seed {seed}); red: {off}", aspect="equal")
     ax.legend(fontsize=6)
     fig.tight_layout()
@@ -155,7 +156,7 @@ def figure_trajectories(t: Outputs, out: Path):
     plt.close(fig)
 
 
-def shift_table(t: Outputs, stage: str = "shift") -> list[dict]:
+def shift_table(t: Section, stage: str = "shift") -> list[dict]:
     """Per cell, medians over seeds: the last un-shifted lap, the first fully shifted lap, the best shifted lap."""
     rows = []
     for cell in t.cells:
@@ -179,13 +180,13 @@ def _shown(image: np.ndarray) -> np.ndarray:
     return np.clip(image, 0, 1) if image.shape[-1] == 3 else image[..., 0] - image[..., 1]
 
 
-def figure_autoencoder(t: Outputs, out: Path):
-    ckpt = Path(f"{t.checkpoints}/{t.cells[-1]}_{t.seeds[0]}.eqx")
-    demos = Path(t.demos)
+def figure_autoencoder(t: Section, out: Path):
+    ckpt = t.task.outputs.checkpoint(t.cells[-1], t.seeds[0])
+    demos = t.task.outputs.demos
     if not ckpt.exists() or not demos.exists():
         return
     spec, model, _ = load_model(ckpt)
-    obs, actions = TASKS[t.task].load_demos(demos)[0]
+    obs, actions = t.task.load_demos(demos)[0]
     frames = obs[np.linspace(0, len(obs) - 1, 4).astype(int)]
     fig, axes = plt.subplots(2, 4, figsize=(8, 4))
     for i, frame in enumerate(frames):
@@ -205,7 +206,7 @@ def figure_autoencoder(t: Outputs, out: Path):
 
     _, predicted = jax.lax.scan(body, model.actor.cell.init_state(), jnp.asarray(obs))
     fig, axes = plt.subplots(3, 1, figsize=(7, 5), sharex=True)
-    for k, name in enumerate(t.action_names):
+    for k, name in enumerate(t.task.action_names):
         axes[k].plot(actions[:, k], lw=0.8, label="demonstrated")
         axes[k].plot(np.asarray(predicted)[:, k], lw=0.8, label="predicted (mode)")
         axes[k].set_ylabel(name)
@@ -216,11 +217,11 @@ def figure_autoencoder(t: Outputs, out: Path):
     plt.close(fig)
 
 
-def mcap_lap_tables(t: Outputs, seed: int) -> dict[str, list]:
+def mcap_lap_tables(t: Section, seed: int) -> dict[str, list]:
     """Per cell: the laps segmented from its fine-tuning run's MCAP logs (seed `seed`)."""
     tables = {}
     for cell in t.cells:
-        logs = sorted(Path(f"{t.runs}/finetune/{cell}_{seed}").glob("log*.mcap"))
+        logs = sorted(t.task.outputs.run("finetune", cell, seed).glob("log*.mcap"))
         laps = []
         for log in logs:
             with warnings.catch_warnings(record=True) as caught:
@@ -234,15 +235,14 @@ def mcap_lap_tables(t: Outputs, seed: int) -> dict[str, list]:
 def _pretraining_and_evaluation(section: dict, lines: list):
     """The pretraining figures and the before/after evaluation table of one task's section."""
     t = section["outputs"]
-    lines += ["### Pretraining", "", f"![validation loss]({t.task}/pretrain_val_loss.png)", "",
-              f"![autoencoder]({t.task}/autoencoder.png)", "", f"![actions]({t.task}/actions.png)", "",
+    lines += ["### Pretraining", "", f"![validation loss]({t.name}/pretrain_val_loss.png)", "",
+              f"![autoencoder]({t.name}/autoencoder.png)", "", f"![actions]({t.name}/actions.png)", "",
               "### Evaluation before and after fine-tuning", ""]
     _eval_table(t, section["before"], section["after"], lines)
 
 
-def _eval_table(t: Outputs, before: dict, after: dict, lines: list):
-    unit = "tracks" if t.task == "carracing" else "laps"
-    lines += [f"| cell | median return, pretrained | median return, fine-tuned | {unit} × seeds |", "|---|---|---|---|"]
+def _eval_table(t: Section, before: dict, after: dict, lines: list):
+    lines += [f"| cell | median return, pretrained | median return, fine-tuned | {t.task.labels.episodes} × seeds |", "|---|---|---|---|"]
     for cell in t.cells:
         b, a = before.get(cell) or [np.nan], after.get(cell) or [np.nan]
         lines.append(f"| {cell} | {np.median(b):.1f} | {np.median(a):.1f} | {len(before.get(cell, []))} |")
@@ -254,8 +254,8 @@ def _shift_lines(rows: list[dict], title: str) -> list[str]:
                      f"{r['best_after_shift']:.1f} | {r['seeds']} |" for r in rows] or [f"| {title} | (no shifted lap finished) | | | | |"])
 
 
-def markdown(p, group: str, sections: dict) -> str:
-    cr, lt = sections["carracing"], sections["linetracking"]
+def markdown(p, group: str, sections: list[dict]) -> str:
+    cr, lt = sections  # in the order of `sections_of`
     lines = [
         "# rtrrl report", "",
         f"Generated by `reports/make_report.py` from the pipeline outputs; MLflow group `{group}` "
@@ -312,8 +312,10 @@ def markdown(p, group: str, sections: dict) -> str:
     return "\n".join(lines)
 
 
-def task_figures(t: Outputs, out: Path, p) -> dict:
-    figures = out / t.task
+def task_figures(t: Section, out: Path, p) -> dict:
+    """The task's figures and the numbers of its section: those of every task, then those of the stages and
+    per-lap counts it has (PPO, the sun, interventions, MCAP lap tables)."""
+    figures = out / t.name
     figures.mkdir(parents=True, exist_ok=True)
     figure_pretraining(t, figures)
     before, after = figure_eval(t, figures)
@@ -321,18 +323,21 @@ def task_figures(t: Outputs, out: Path, p) -> dict:
     figure_trajectories(t, figures)
     figure_autoencoder(t, figures)
     section = {"outputs": t, "before": before, "after": after}
-    if t.task == "carracing":
-        figure_finetune(t, figures, "shift", f"Steering shift δ_s = {p.shift.delta}")
-        figure_finetune(t, figures, "ppo", f"PPO fine-tuning ({t.title})")
-        section |= {"shift": shift_table(t), "ppo": eval_values(t, "ppo")}
-    else:
+    if "intervention" in t.task.summed_info:
         figure_finetune(t, figures, "finetune", "Interventions per lap", key="intervention", ylabel="interventions")
-        figure_finetune(t, figures, "shift", f"Steering shift {p.linetracking.shift_rad} rad")
-        figure_finetune(t, figures, "shift_sun", f"Steering shift {p.linetracking.shift_rad} rad + sun")
-        section |= {"shift": shift_table(t, "shift"), "shift_sun": shift_table(t, "shift_sun"),
-                    "interventions_before": eval_values(t, "pretrained", "interventions"),
-                    "interventions_after": eval_values(t, "finetuned", "interventions"),
-                    "mcap": mcap_lap_tables(t, p.seeds[0])}
+        section |= {"interventions_before": eval_values(t, "pretrained", "interventions"),
+                    "interventions_after": eval_values(t, "finetuned", "interventions")}
+    shift = f"Steering shift {t.task.labels.shift(t.task.setting(p, 'shift_delta'))}"
+    figure_finetune(t, figures, "shift", shift)
+    section["shift"] = shift_table(t, "shift")
+    if "shift_sun" in t.task.stages:
+        figure_finetune(t, figures, "shift_sun", f"{shift} + sun")
+        section["shift_sun"] = shift_table(t, "shift_sun")
+    if "ppo" in t.task.stages:
+        figure_finetune(t, figures, "ppo", f"PPO fine-tuning ({t.title})")
+        section["ppo"] = eval_values(t, "ppo")
+    if t.task.logs_mcap:
+        section["mcap"] = mcap_lap_tables(t, p.seeds[0])
     (figures / "shift_table.json").write_text(json.dumps({k: v for k, v in section.items() if k.startswith("shift")}, indent=1))
     return section
 
@@ -346,10 +351,10 @@ def main(argv=None):
         p = load_params(args.params)
     except ConfigError as err:
         sys.exit(f"error: {err}")
-    sections = {t.task: task_figures(t, args.out, p) for t in outputs(p)}
+    sections = [task_figures(t, args.out, p) for t in sections_of(p)]
     group = hashlib.sha256(args.params.read_bytes()).hexdigest()[:12]
     (args.out / "report.md").write_text(markdown(p, group, sections))
-    count = sum(len(list((args.out / t).glob("*.png"))) for t in sections)
+    count = sum(len(list((args.out / t.name).glob("*.png"))) for t in TASKS.values())
     print(f"wrote {args.out / 'report.md'} and {count} figures in {args.out}/{{carracing,linetracking}}")
 
 

@@ -1,4 +1,4 @@
-"""The RTRRL agent (SPEC §2.3): separate recurrent actor and critic, TD(λ), one update per env step.
+"""The RTRRL agent (docs/design.md § The agent step): separate recurrent actor and critic, TD(λ), one update per env step.
 
 Per transition (o_t, a_t, r_t, o_{t+1}), with all forward passes at the current parameters:
 

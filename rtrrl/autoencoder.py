@@ -1,4 +1,4 @@
-"""CNN autoencoder for image observations (SPEC §2.2).
+"""CNN autoencoder for image observations (docs/design.md § Models).
 
 Encoder: frame (H, W, C) in [0, 1], standardised per frame → three stride-2 4×4 convolutions (ReLU, He
 scaling) → flatten → Linear → normalised across the latent → tanh → x ∈ (−1, 1)^D. Without the
@@ -8,7 +8,7 @@ initialisation and behaviour cloning learned a constant action. Decoder: x → M
 The decoder reconstructs a `pool`×-downsampled frame (24×24 for 96×96 with pool 4) with a small MLP
 instead of transposed convolutions at full resolution: the reconstruction term only has to shape the
 latent, and at full resolution the decoder made an epoch of 3,000 frames take ≈ 75 s instead of ≈ 12 s
-on 2 CPU cores (SPEC §7).
+on 2 CPU cores (docs/design.md § Compute).
 """
 
 from __future__ import annotations

@@ -252,10 +252,10 @@ def bench_carracing_finetune(laps: int, checkpoint: Path | None) -> tuple[list[d
     from rtrrl.model import ModelSpec
     from rtrrl.config import FinetuneConfig
     from rtrrl.envs.carracing import FINETUNE_SEED, make_carracing
-    from rtrrl.tasks import TASKS
+    from rtrrl.tasks import CARRACING
     from rtrrl.train.finetune import finetune
 
-    task, config = TASKS["carracing"], FinetuneConfig(laps=laps).agent_config()
+    task, config = CARRACING, FinetuneConfig(laps=laps).agent_config()
     if checkpoint is not None:
         spec, model, _ = load_model(checkpoint)
         used = {"checkpoint": str(checkpoint)}
@@ -338,6 +338,35 @@ def write(out: Path, name: str, rows: list[dict], config: dict) -> Path:
     return path
 
 
+def run_linetracking(args, core):
+    rows = [r for h in args.hidden for r in bench_linetracking(h, args.steps)]
+    write(args.out, args.which, rows, {"hidden": args.hidden, "steps": args.steps, "core": core})
+
+
+def run_carracing(args, core):
+    rows = bench_carracing(args.tracks, args.steps)
+    config = {"tracks": args.tracks, "steps": args.steps, "driver": "AverageHumanDriver(seed=track)", "core": core}
+    if args.laps > 0:
+        finetune_rows, config["finetune"] = bench_carracing_finetune(args.laps, args.checkpoint)
+        rows += finetune_rows
+        config["finetune"]["laps"] = args.laps
+    config["load_average_after"] = os.getloadavg()  # wall times stretch on a shared, busy machine
+    write(args.out, args.which, rows, config)
+
+
+def step_config(args, core) -> dict:
+    return {"hidden": args.hidden, "input": args.input, "calls": args.calls, "dtype": "float32", "core": core}
+
+
+def run_cells(args, core):
+    write(args.out, args.which, bench_cells(args.hidden, args.input, args.calls), step_config(args, core))
+
+
+def run_agent(args, core):
+    config = step_config(args, core) | {"vmapped": args.vmapped}
+    write(args.out, args.which, bench_agent(args.hidden, args.input, args.calls, args.vmapped), config)
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(prog="python -m rtrrl.bench", description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="which", required=True)
@@ -362,28 +391,13 @@ def main(argv=None):
     for p in (cells, agent, line, racing):
         p.add_argument("--out", type=Path, default=DEFAULT_OUT, help="folder for the JSON file")
         p.add_argument("--all-cores", action="store_true", help="do not pin the process to one core")
+    cells.set_defaults(run=run_cells)
+    agent.set_defaults(run=run_agent)
+    line.set_defaults(run=run_linetracking)
+    racing.set_defaults(run=run_carracing)
     args = parser.parse_args(argv)
     core = None if args.all_cores else pin_to_one_core()
-    if args.which == "linetracking":
-        rows = [r for h in args.hidden for r in bench_linetracking(h, args.steps)]
-        write(args.out, "linetracking", rows, {"hidden": args.hidden, "steps": args.steps, "core": core})
-        return
-    if args.which == "carracing":
-        rows = bench_carracing(args.tracks, args.steps)
-        config = {"tracks": args.tracks, "steps": args.steps, "driver": "AverageHumanDriver(seed=track)", "core": core}
-        if args.laps > 0:
-            finetune_rows, config["finetune"] = bench_carracing_finetune(args.laps, args.checkpoint)
-            rows += finetune_rows
-            config["finetune"]["laps"] = args.laps
-        config["load_average_after"] = os.getloadavg()  # wall times stretch on a shared, busy machine
-        write(args.out, "carracing", rows, config)
-        return
-    config = {"hidden": args.hidden, "input": args.input, "calls": args.calls, "dtype": "float32", "core": core}
-    if args.which == "cells":
-        write(args.out, "cells", bench_cells(args.hidden, args.input, args.calls), config)
-    elif args.which == "agent":
-        config["vmapped"] = args.vmapped
-        write(args.out, "agent", bench_agent(args.hidden, args.input, args.calls, args.vmapped), config)
+    args.run(args, core)
 
 
 if __name__ == "__main__":

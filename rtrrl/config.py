@@ -74,26 +74,30 @@ class EnvConfig:
     renderer: Literal["fast", "stock"] = "fast"  # rtrrl's byte-identical, faster CarRacing, or gymnasium's
 
 
+#: The library's RTRRL defaults (the paper's fine-tuning table), the defaults of `finetune`.
+_RTRRL = AgentConfig()
+
+
 @dataclass(frozen=True)
 class FinetuneConfig:
     laps: int = num(10, ge=1)
-    gamma: float = num(0.99, ge=0, le=1)
-    lam: float = num(0.95, ge=0, le=1)
-    actor_lr: float = num(1e-6, ge=0)
-    critic_lr: float = num(1e-5, ge=0)
-    warmup_steps: int = num(0, ge=0)
-    delay_steps: int = num(0, ge=0)  # actor lr 0 for the first N steps: the critic learns first
-    decay: Literal["constant", "linear", "cosine", "exponential"] = "constant"
-    decay_steps: int = num(10_000, ge=1)
-    entropy: float = num(0.0, ge=0)
-    penalty: float = num(1e-5, ge=0)
-    adam: bool = False
-    critic_adam: bool | None = None  # None: as `adam`
-    clip_norm: float | None = None
-    feedback: Literal["random", "readout"] = "random"  # how CT-RNN (RFLO) receives the output error
-    natural_score: bool = False  # the actor's score ∂log π/∂z scaled by σ² (the Gaussian's natural gradient)
-    actor_bound: float | None = None  # κ: overshooting-bounded SGD steps α/max(α·κ·max(|δ|,1)·‖e‖₁, 1); None: off
-    critic_bound: float | None = None
+    gamma: float = num(_RTRRL.gamma, ge=0, le=1)
+    lam: float = num(_RTRRL.lambda_actor, ge=0, le=1)  # λ of both networks' eligibility traces
+    actor_lr: float = num(_RTRRL.actor_lr.lr, ge=0)
+    critic_lr: float = num(_RTRRL.critic_lr.lr, ge=0)
+    warmup_steps: int = num(_RTRRL.actor_lr.warmup_steps, ge=0)
+    delay_steps: int = num(_RTRRL.actor_lr.delay_steps, ge=0)  # actor lr 0 for the first N steps: the critic learns first
+    decay: Literal["constant", "linear", "cosine", "exponential"] = _RTRRL.actor_lr.decay
+    decay_steps: int = num(_RTRRL.actor_lr.decay_steps, ge=1)
+    entropy: float = num(_RTRRL.entropy, ge=0)
+    penalty: float = num(_RTRRL.penalty, ge=0)
+    adam: bool = _RTRRL.adam
+    critic_adam: bool | None = _RTRRL.critic_adam  # None: as `adam`
+    clip_norm: float | None = _RTRRL.clip_norm
+    feedback: Literal["random", "readout"] = _RTRRL.feedback  # how CT-RNN (RFLO) receives the output error
+    natural_score: bool = _RTRRL.natural_score  # the actor's score ∂log π/∂z scaled by σ² (the Gaussian's natural gradient)
+    actor_bound: float | None = _RTRRL.actor_bound  # κ: overshooting-bounded SGD steps α/max(α·κ·max(|δ|,1)·‖e‖₁, 1); None: off
+    critic_bound: float | None = _RTRRL.critic_bound
 
     def agent_config(self) -> AgentConfig:
         return AgentConfig(

@@ -1,23 +1,48 @@
-"""The two driving tasks, as the one training code path sees them: action box, demonstrations, what to log.
+"""The two driving tasks, CarRacing and LineTracking: everything in which they differ, so that the stages, the
+commands and the report have one code path (docs/design.md § Tasks).
 
-`TASKS[name]` gives the environment's action box (the policy acts on the symmetric box of the same
-magnitude, `action_scale`, and the environment clips), the scale of integer observations, a demonstration
-loader returning [(observations (T, ...), actions (T, 3))], the per-step trajectory record for lap plots,
-and the `info` keys summed per lap. Environments are built by the experiment commands (their settings are
-command-line and params.yaml values).
+`TASKS[name]` is a `Task`: the environment's action box (the policy acts on the symmetric box of the same
+magnitude, `action_scale`, and the environment clips), the scale of integer observations, demonstrations
+(record and load), the environment built from params, the evaluation episodes and their summaries, the
+per-step trajectory record and per-lap summary, the params keys of its settings (`keys`), its stages, where
+its outputs live (`Outputs`) and how the report names things (`Labels`).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 
+from rtrrl import demos
 from rtrrl.data import carracing_demos, mmdvs
 from rtrrl.envs import carracing, line_tracking
+from rtrrl.envs.line_tracking import LineTrackingConfig, SunConfig
+from rtrrl.logs.writer import McapRecorder
+from rtrrl.outputs import CARRACING_OUTPUTS, LINETRACKING_OUTPUTS, Outputs
 from rtrrl.policy import action_scale
+
+if TYPE_CHECKING:
+    from rtrrl.config import Params
+
+#: LineTracking's closed-loop model selection during pretraining (evaluation and fine-tuning: params' layout).
+SELECT_LAYOUT = "squircle"
+
+
+@dataclass(frozen=True)
+class Labels:
+    """How the report and the command lines name the task's things."""
+
+    title: str
+    episodes: str  # what one evaluation episode is: "tracks" or "laps"
+    eval_return: str  # the evaluation return's axis label
+    off_trace: str  # what a trajectory's red points mark
+    shift_unit: str  # of the steering offset δ_s
+
+    def shift(self, delta: float) -> str:
+        return f"δ_s = {delta}{self.shift_unit}"
 
 
 @dataclass(frozen=True)
@@ -28,13 +53,35 @@ class Task:
     action_high: tuple[float, ...]
     obs_max: float  # integer observations are divided by this
     load_demos: Callable[[Path], list[tuple[np.ndarray, np.ndarray]]]
+    record_demos: Callable  # (params, out, **options) -> [summary row per episode]
+    demo_options: tuple[str, ...]  # the options `record_demos` takes
+    make_env: Callable  # (params, *, shift=(δ_s, N_s) or None, sun=False, log=None, run=None) -> env
+    selection: Callable  # (params, tracks, laps) -> (env, seeds): pretraining's closed-loop model selection
+    eval_seeds: Callable  # (params, seed) -> the reset seed of each evaluation episode (None: go on)
+    finetune_track: Callable  # params -> the reset seed of every fine-tuning lap (None: go on)
     record: Callable  # (env, info) -> tuple of floats per step
     summed_info: tuple[str, ...]
     summarise_trace: Callable  # (T, columns) rows of `record` -> {name: float} per lap
+    episode_row: Callable  # evaluation result -> the task's columns of its row
+    eval_totals: Callable  # rows -> the task's totals over the evaluation episodes
+    lap_note: Callable  # lap summary -> its task-specific words on the command line
+    keys: dict[str, str]  # task setting -> dotted params key (see rtrrl.cli)
+    stages: tuple[str, ...]
+    outputs: Outputs
+    labels: Labels
+    run_prefix: str  # of the MLflow stage names
+    logs_mcap: bool  # whether its runs write MCAP logs
 
     @property
     def action_scale(self) -> tuple[float, ...]:
         return action_scale(self.action_low, self.action_high)
+
+    def setting(self, params: "Params", name: str):
+        """The value of the task setting `name` (`keys`) in `params`."""
+        value = params
+        for part in self.keys[name].split("."):
+            value = getattr(value, part)
+        return value
 
     def censor_low(self, names) -> tuple[float, ...] | None:
         """Behaviour cloning's censoring bounds (`BCConfig.censor_low`) for the named action dimensions: their
@@ -48,20 +95,108 @@ class Task:
                      for name, low, m in zip(self.action_names, self.action_low, self.action_scale))
 
 
+# -- CarRacing -------------------------------------------------------------------------------------------
 def _carracing_demos(folder: Path):
     return [(e.obs, e.action) for e in carracing_demos.load_directory(folder)]
 
 
-TASKS = {
-    "carracing": Task(
-        "carracing", carracing.ACTION_NAMES, carracing.ACTION_LOW, carracing.ACTION_HIGH, 255.0, _carracing_demos,
-        carracing.trajectory_point, ("reward_standard", "centre_distance", "steering_shifted"),
-        carracing.trace_summary,
-    ),
-    "linetracking": Task(
-        "linetracking", line_tracking.ACTION_NAMES, line_tracking.ACTION_LOW, line_tracking.ACTION_HIGH, 1.0, mmdvs.load_dataset,
-        line_tracking.trajectory_point,
-        ("intervention", "distance", "steering_shifted", "r_distance", "r_heading", "r_steer_rate", "r_speed"),
-        line_tracking.trace_summary,
-    ),
-}
+def _carracing_env(p: "Params", *, shift=None, sun=False, log=None, run=None):
+    """`log` and `run` are LineTracking's (CarRacing writes no MCAP log)."""
+    if sun:
+        raise ValueError("the sun is LineTracking's")
+    delta, after = shift or (0.0, 0)
+    return carracing.make_carracing(p.env.penalty_k, shift_delta=delta, shift_after_steps=after,
+                                    max_episode_steps=p.env.lap_steps, renderer=p.env.renderer)
+
+
+def _carracing_episode_row(result: dict) -> dict:
+    return {"return_standard": result["info"].get("reward_standard", 0.0)}
+
+
+def _carracing_totals(rows: list[dict]) -> dict:
+    return {"median_return_standard": float(np.median([r["return_standard"] for r in rows]))}
+
+
+CARRACING = Task(
+    "carracing", carracing.ACTION_NAMES, carracing.ACTION_LOW, carracing.ACTION_HIGH, 255.0, _carracing_demos,
+    record_demos=lambda p, out, **options: demos.record_carracing(out, p.demos.episodes, p.demos.frames,
+                                                                   p.demos.driver_seed, p.env.renderer, **options),
+    demo_options=("human", "first_track"),
+    make_env=_carracing_env,
+    selection=lambda p, tracks, laps: (carracing.make_carracing(renderer=p.env.renderer), list(tracks)),
+    eval_seeds=lambda p, seed: list(p.env.eval_tracks),
+    finetune_track=lambda p: p.env.finetune_track,
+    record=carracing.trajectory_point,
+    summed_info=("reward_standard", "centre_distance", "steering_shifted"),
+    summarise_trace=carracing.trace_summary,
+    episode_row=_carracing_episode_row,
+    eval_totals=_carracing_totals,
+    lap_note=lambda lap: f" (standard {lap.get('reward_standard', 0):.1f})",
+    keys={"cells": "cells", "laps": "finetune.laps", "shift_laps": "shift.laps", "shift_delta": "shift.delta",
+          "shift_after": "shift.after_steps", "episodes": "demos.episodes", "frames": "demos.frames"},
+    stages=("demos", "pretrain", "evaluate", "finetune", "shift", "ppo"),
+    outputs=CARRACING_OUTPUTS,
+    labels=Labels("CarRacing", "tracks", "evaluation return (modified)", "off road", ""),
+    run_prefix="",
+    logs_mcap=False,
+)
+
+
+# -- LineTracking ----------------------------------------------------------------------------------------
+def _linetracking_env(p: "Params", *, shift=None, sun=False, log=None, run=None):
+    """The simulator of params' `linetracking` section; with `log`, its run is written to that MCAP file."""
+    lt = p.linetracking
+    delta, after = shift or (0.0, 0)
+    config = LineTrackingConfig(layout=lt.layout, d_max=lt.d_max, max_lap_steps=lt.max_lap_steps,
+                                sun=SunConfig(enabled=sun))
+    env = line_tracking.make_linetracking(config, shift_rad=delta, shift_after_steps=after)
+    if log is not None:
+        env = McapRecorder(env, log, run or {}, event_frame_every=lt.event_frame_every)
+    return env
+
+
+def _linetracking_demos(p: "Params", out: Path):
+    lt = p.linetracking
+    return demos.record_linetracking(out, lt.sessions, lt.frames, p.demos.driver_seed, lt.styles, lt.demo_layouts,
+                                     lt.event_frame_every)
+
+
+def _linetracking_episode_row(result: dict) -> dict:
+    info = result["info"]
+    return {"interventions": int(info.get("intervention", 0)),
+            "mean_distance": info.get("distance", 0.0) / max(result["steps"], 1)}
+
+
+def _laps_from_start(first_seed, laps: int) -> list:
+    """A lap from the start line (reset with `first_seed`), then `laps` − 1 laps that go on where it ended."""
+    return [first_seed] + [None] * (laps - 1)
+
+
+LINETRACKING = Task(
+    "linetracking", line_tracking.ACTION_NAMES, line_tracking.ACTION_LOW, line_tracking.ACTION_HIGH, 1.0,
+    mmdvs.load_dataset,
+    record_demos=_linetracking_demos,
+    demo_options=(),
+    make_env=_linetracking_env,
+    selection=lambda p, tracks, laps: (line_tracking.make_linetracking(LineTrackingConfig(layout=SELECT_LAYOUT)),
+                                       _laps_from_start(0, laps)),
+    eval_seeds=lambda p, seed: _laps_from_start(seed, p.linetracking.eval_laps),
+    finetune_track=lambda p: None,
+    record=line_tracking.trajectory_point,
+    summed_info=("intervention", "distance", "steering_shifted", "r_distance", "r_heading", "r_steer_rate", "r_speed"),
+    summarise_trace=line_tracking.trace_summary,
+    episode_row=_linetracking_episode_row,
+    eval_totals=lambda rows: {"interventions": int(sum(r["interventions"] for r in rows))},
+    lap_note=lambda lap: f", {lap.get('intervention', 0):.0f} interventions",
+    keys={"cells": "linetracking.cells", "laps": "linetracking.laps", "shift_laps": "linetracking.shift_laps", "shift_delta": "linetracking.shift_rad",
+          "shift_after": "linetracking.shift_after_steps", "episodes": "linetracking.sessions",
+          "frames": "linetracking.frames"},
+    stages=("demos", "pretrain", "evaluate", "finetune", "shift", "shift_sun"),
+    outputs=LINETRACKING_OUTPUTS,
+    labels=Labels("LineTracking", "laps", "cumulative reward per lap", "off the line", " rad"),
+    run_prefix="linetracking_",
+    logs_mcap=True,
+)
+
+TASKS = {task.name: task for task in (CARRACING, LINETRACKING)}
+DEFAULT_TASK = CARRACING.name  # of the commands' --task

@@ -30,11 +30,13 @@ import yaml
 from optuna.exceptions import ExperimentalWarning, UpdateFinishedTrialError
 from optuna.trial import TrialState
 
+from rtrrl.outputs import CARRACING_OUTPUTS
+
 warnings.filterwarnings("ignore", category=ExperimentalWarning)  # heartbeat and retry are experimental
 
 RESULTS = Path(__file__).resolve().parent / "results"
 ROOT = Path(__file__).resolve().parents[1]
-CHECKPOINTS = ROOT / "checkpoints/pretrain"
+CHECKPOINTS = ROOT / CARRACING_OUTPUTS.checkpoints()  # the swept task's (sweeps/objective.py)
 FINISHED = (TrialState.COMPLETE, TrialState.FAIL, TrialState.PRUNED)
 PRETRAINING = ("demos", "model", "pretrain")  # the params sections that make a checkpoint
 WORKER = "worker"  # user attribute of a trial: `worker_record` of the process running it

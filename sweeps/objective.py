@@ -18,11 +18,9 @@ from pathlib import Path
 import numpy as np
 import optuna
 
-from rtrrl.checkpoint import load_model
 from rtrrl.config import Params, flatten
-from rtrrl.envs.carracing import make_carracing
-from rtrrl.train.evaluate import evaluate
-from rtrrl.train.finetune import finetune
+from rtrrl.stages import run_evaluate, run_finetune
+from rtrrl.tasks import DEFAULT_TASK, TASKS
 from rtrrl.tracking import child_run
 
 
@@ -30,9 +28,13 @@ class Diverged(RuntimeError):
     """A fine-tuning run whose numbers are not a result."""
 
 
+#: The task the sweeps tune (CarRacing).
+SWEPT_TASK = DEFAULT_TASK
+
+
 def checkpoint_path(folder: Path, cell: str, seed: int) -> Path:
-    """Where the pipeline's pretrain stage writes the checkpoint of (cell, seed)."""
-    return folder / f"{cell}_{seed}.eqx"
+    """The checkpoint of (cell, seed) in `folder`, named as the pipeline's pretrain stage names it."""
+    return Path(folder) / TASKS[SWEPT_TASK].outputs.checkpoint(cell, seed).name
 
 
 def with_finetune(params: Params, values: dict) -> Params:
@@ -53,26 +55,22 @@ def report_lap(trial: optuna.Trial, mlrun, lap_returns: list[float], seed: int, 
 
 def run_trial(trial: optuna.Trial, params: Params, values: dict, *, cell: str, seeds: list[int], checkpoints: Path,
               group: str) -> float:
-    p = with_finetune(params, values)
-    config = p.finetune.agent_config()
-    env = make_carracing(p.env.penalty_k, max_episode_steps=p.env.lap_steps, renderer=p.env.renderer)
+    p, task = with_finetune(params, values), TASKS[SWEPT_TASK]
     results = []
     with child_run(f"sweep:{trial.study.study_name}", group, f"trial-{trial.number}", flatten({"finetune": values}),
                    {"cell": cell, "trial": trial.number}) as mlrun:
         lap_returns: list[float] = []
         for seed in seeds:
-            spec, model, _ = load_model(checkpoint_path(checkpoints, cell, seed), expect={"cell": cell})
             on_lap = functools.partial(report_lap, trial, mlrun, lap_returns, seed)
             with tempfile.TemporaryDirectory() as folder:
                 try:
-                    finetune(env, spec, model, config, Path(folder), laps=p.finetune.laps, seed=seed,
-                             track_seed=p.env.finetune_track, on_lap=on_lap, progress=False)
+                    run_finetune(p, task, cell, seed, checkpoint=checkpoint_path(checkpoints, cell, seed),
+                                 out=Path(folder), on_lap=on_lap, progress=False)
                 except FloatingPointError as err:  # a non-finite state is never checkpointed
                     raise Diverged(f"trial {trial.number}, seed {seed}: {err}") from err
-                tuned = load_model(Path(folder) / "actor.eqx")[1]
-            evals = evaluate(env, tuned.actor, spec.policy, p.env.eval_tracks,
-                             encode=tuned.encode)
-            results.append(float(np.median([e["return"] for e in evals])))
+                evaluation = run_evaluate(p, task, cell, seed, checkpoint=Path(folder) / "actor.eqx",
+                                          out=Path(folder) / "evaluation.json")
+            results.append(evaluation["median_return"])
         value = float(np.mean(results))
         if not math.isfinite(value):
             raise Diverged(f"trial {trial.number}: objective {value}")

@@ -29,8 +29,8 @@ def test_rtrrl_improves_a_cloned_timid_swinger():
 
 
 def test_study_command_defaults_are_the_recipe():
-    from common import agent_config
     from pendulum import parse_args
 
-    assert agent_config(parse_args([])) == study_agent_config(40_000)
-    assert agent_config(parse_args(["--steps", "30000"])) == study_agent_config(30_000)
+    assert parse_args([]).config == study_agent_config(40_000)
+    assert parse_args(["--steps", "30000"]).config == study_agent_config(30_000)
+    assert parse_args(["--delay-steps", "5000"]).config == study_agent_config(40_000, delay_steps=5000)

@@ -10,8 +10,7 @@ import clone_study  # noqa: E402
 
 
 def parse(argv):
-    parser = clone_study.build_parser()
-    return parser.parse_args(argv)
+    return clone_study.parse_args(argv)
 
 
 def test_a_study_resumes_with_more_seeds_but_refuses_other_settings_naming_them(tmp_path):

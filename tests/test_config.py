@@ -130,6 +130,7 @@ def test_an_unknown_censored_dimension_stops_the_pipeline_and_the_clone_study_wi
         "['steer', 'gas', 'brake'] (it applies to every task: carracing, linetracking)"], stage.stderr
     study = subprocess.run([sys.executable, "experiments/clone_study.py", "--censor", "throttle", "--out",
                             str(tmp_path / "study")], cwd=ROOT, capture_output=True, text=True, timeout=300)
-    assert study.returncode == 2 and not (tmp_path / "study").exists(), study.stderr
-    assert study.stderr.splitlines()[-1].endswith("error: --censor: unknown carracing action dimension(s) "
-                                                  "['throttle']: choose from ['steer', 'gas', 'brake']"), study.stderr
+    assert study.returncode == 1 and not (tmp_path / "study").exists(), study.stderr
+    assert study.stderr.splitlines() == [
+        "error: --censor: pretrain.censor: unknown carracing action dimension(s) ['throttle']: choose from "
+        "['steer', 'gas', 'brake'] (it applies to every task: carracing, linetracking)"], study.stderr

@@ -129,20 +129,24 @@ def test_make_carracing_builds_the_chosen_renderer_and_rejects_others():
 
 
 def test_every_command_that_makes_a_carracing_takes_the_renderer_from_params_or_its_flag():
-    """`env.renderer` in params.yaml reaches the commands as --renderer; fast is the default everywhere."""
+    """`env.renderer` in params.yaml reaches the task's environments; --renderer sets it; fast is the default."""
     import sys
     from pathlib import Path
 
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
-    import common
-    import stage
+    import demos
+    import evaluate
+    import finetune
+    import pretrain
     from rtrrl.config import Params
+    from rtrrl.tasks import TASKS
 
-    parser = __import__("argparse").ArgumentParser()
-    common.add_task_arguments(parser)
-    assert type(common.make_env(parser.parse_args([])).unwrapped) is FastCarRacing
-    assert type(common.make_env(parser.parse_args(["--renderer", "stock"])).unwrapped) is CarRacing
     p = Params()
     stock = replace(p, env=replace(p.env, renderer="stock"))
-    for argv in (stage.env_argv(stock, "carracing"), stage.demos_argv(stock, "carracing")):
-        assert argv[argv.index("--renderer") + 1] == "stock"
+    assert type(TASKS["carracing"].make_env(p).unwrapped) is FastCarRacing
+    assert type(TASKS["carracing"].make_env(stock).unwrapped) is CarRacing
+    assert type(TASKS["carracing"].selection(stock, (1,), 1)[0].unwrapped) is CarRacing
+    for command, argv in ((demos, ["--out", "x"]), (pretrain, ["--demos", "d", "--out", "m", "--cell", "lru"]),
+                          (evaluate, ["--checkpoint", "m", "--out", "e"]), (finetune, ["--checkpoint", "m", "--out", "r"])):
+        assert command.parse_args(argv).params.env.renderer == "fast"
+        assert command.parse_args(argv + ["--renderer", "stock"]).params == stock

@@ -50,7 +50,7 @@ def test_replaying_the_chunks_from_their_stored_states_reproduces_the_rollout(ce
 
 @pytest.mark.slow
 def test_ppo_learns_to_recall_a_cue():
-    env, ppo, s = make_ppo("lru", length=8, gamma=0.9, gae_lambda=0.9, actor_lr=3e-3, critic_lr=3e-3,
+    env, ppo, s = make_ppo("lru", length=8, gamma=0.9, lam=0.9, actor_lr=3e-3, critic_lr=3e-3,
                            penalty=0.0, chunk=8, minibatch=1)
     obs, _ = env.reset(seed=0)
     returns = []

@@ -1,4 +1,4 @@
-"""CarRacing-v3 for the paper's simulation experiment (SPEC §3.1).
+"""CarRacing-v3 for the paper's simulation experiment (docs/design.md § Tasks).
 
 * `CentrelinePenalty`: r' = r − k · min_i ‖p_car − c_i‖ with c_i the track keypoints (x, y) of
   `env.unwrapped.track`; `info` keeps the standard reward, the modified reward and the distance.

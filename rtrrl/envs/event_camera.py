@@ -1,4 +1,4 @@
-"""A dynamic vision sensor (DVS) model that turns grayscale frames into binary event frames (SPEC §3.2).
+"""A dynamic vision sensor (DVS) model that turns grayscale frames into binary event frames (docs/design.md § Tasks).
 
 Per pixel p the sensor keeps a reference log intensity ref_p. Between two frames, K sub-steps interpolate
 the log intensity linearly (L_k = L_prev + (k/K)(L_cur − L_prev), k = 1…K, sub-step dt = frame_dt / K); at a

@@ -1,4 +1,4 @@
-"""Scripted non-expert drivers for LineTracking demonstrations, in several styles (SPEC §3.2).
+"""Scripted non-expert drivers for LineTracking demonstrations, in several styles (docs/design.md § Tasks).
 
 Each driver steers by pure pursuit on the true line (the operator sees the line; the car's camera does
 not need to), δ = atan(2 L sin α / ℓ) toward the line point ℓ ahead, with the human flaws of a style:

@@ -1,4 +1,4 @@
-"""LineTracking: a simulated 1:10 RoboRacer following a taped line, seen through an event camera (SPEC §3.2).
+"""LineTracking: a simulated 1:10 RoboRacer following a taped line, seen through an event camera (docs/design.md § Tasks).
 
 World: a floor (1 cm/px texture: speckle noise, a smooth lighting gradient) with a closed line of dark tape
 (`LAYOUTS`, arc length ≈ 14 m, curvature radius ≥ 1.4 m, above the car's 1.24 m turning radius). Car: kinematic bicycle at

@@ -1,4 +1,4 @@
-"""Behaviour cloning of a recurrent tanh-Gaussian policy from demonstrations (SPEC §2.4).
+"""Behaviour cloning of a recurrent tanh-Gaussian policy from demonstrations (docs/design.md § Pretraining).
 
     L = −(1/T) Σ_t log π(a_t | x_{≤t})  +  η_rec (1/T) Σ_t ‖o_t − ô_t‖²      (the second term with an autoencoder)
 

@@ -16,8 +16,8 @@ import jax
 import numpy as np
 
 from rtrrl.agent import Agent, AgentConfig
+from rtrrl.config import FinetuneConfig
 from rtrrl.envs.pendulum import TimidSwinger, demonstrations, masked_pendulum
-from rtrrl.optim import Schedule
 from rtrrl.model import BCModel
 from rtrrl.train.bc import BCConfig, train_bc
 from rtrrl.train.evaluate import evaluate
@@ -35,17 +35,20 @@ class PendulumStudy:
     eval_episodes: int = 20
 
 
-def study_agent_config(steps: int = 40_000, delay_steps: int = 10_000) -> AgentConfig:
+def study_recipe(steps: int = 40_000, delay_steps: int = 10_000) -> FinetuneConfig:
     """The study's RTRRL recipe: Adam on both networks, γ 0.98, λ 0.9, α_C 1e-3; the actor waits
     `delay_steps` (the fresh critic learns first), then α_A decays linearly from 1e-4 to 1e-5 by `steps`.
 
     The decay matters: with a constant α_A the last updates' noise decides the outcome (8 seeds:
     −34 … +190, two worse), with the decay all 8 seeds improve (+23 … +184).
     """
-    return AgentConfig(
-        gamma=0.98, lambda_actor=0.9, lambda_critic=0.9, penalty=0.0, adam=True, critic_lr=Schedule(1e-3),
-        actor_lr=Schedule(1e-4, decay="linear", decay_steps=max(steps - delay_steps, 1), delay_steps=delay_steps),
-    )
+    return FinetuneConfig(gamma=0.98, lam=0.9, penalty=0.0, adam=True, critic_lr=1e-3, actor_lr=1e-4,
+                          decay="linear", decay_steps=max(steps - delay_steps, 1), delay_steps=delay_steps)
+
+
+def study_agent_config(steps: int = 40_000, delay_steps: int = 10_000) -> AgentConfig:
+    """`study_recipe` as the agent's configuration."""
+    return study_recipe(steps, delay_steps).agent_config()
 
 
 @dataclass(frozen=True)

@@ -1,4 +1,4 @@
-"""Recurrent PPO fine-tuning, the baseline to RTRRL (SPEC §2.5): the same pretrained actor (encoder frozen),
+"""Recurrent PPO fine-tuning, the baseline to RTRRL (docs/design.md § The PPO baseline): the same pretrained actor (encoder frozen),
 a fresh recurrent critic of the same cell, one rollout per lap, then `epochs` passes of clipped-ratio updates.
 
 Per lap of T steps the rollout stores the encoded inputs x_t, the pre-squash samples u_t, log π_old(u_t),
@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from typing import Callable
 
 import equinox as eqx
@@ -29,7 +29,10 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from rtrrl.agent import AgentConfig
+from rtrrl.config import FinetuneConfig, PPOParams
 from rtrrl.flat import Flattener
+from rtrrl.guard import all_finite
 from rtrrl.model import build_network
 from rtrrl.networks import RecurrentNet
 from rtrrl.policy import TanhGaussian
@@ -37,27 +40,36 @@ from rtrrl.train.finetune import LapRun, frozen_encoder
 from rtrrl.train.online import EpisodeLog
 
 
+#: RTRRL's defaults, which PPO shares ("the same hyperparameters").
+_RTRRL = AgentConfig()
+
+
 @dataclass(frozen=True)
-class PPOConfig:
-    gamma: float = 0.99
-    gae_lambda: float = 0.95
-    clip: float = 0.2  # ε of the clipped ratio
-    actor_lr: float = 1e-5
-    critic_lr: float = 1e-3
-    epochs: int = 4  # passes over each lap's rollout
-    chunk: int = 32  # truncated-BPTT length (steps)
-    minibatch: int = 8  # chunks per gradient step
-    entropy: float = 0.0  # η_H
-    penalty: float = 1e-5  # β of the parameter-change penalty on the actor
-    max_grad_norm: float = 0.5
+class PPOConfig(PPOParams):
+    """PPO's own settings (`rtrrl.config.PPOParams`: clip ε, epochs, chunk, minibatch, max_grad_norm) and those
+    it shares with RTRRL: γ, λ of GAE, the learning rates, η_H and β."""
+
+    gamma: float = _RTRRL.gamma
+    lam: float = _RTRRL.lambda_actor
+    actor_lr: float = _RTRRL.actor_lr.lr
+    critic_lr: float = _RTRRL.critic_lr.lr
+    entropy: float = _RTRRL.entropy  # η_H
+    penalty: float = _RTRRL.penalty  # β of the parameter-change penalty on the actor
 
     def __post_init__(self):
-        if not (0.0 <= self.gamma <= 1.0 and 0.0 <= self.gae_lambda <= 1.0):
-            raise ValueError("gamma and gae_lambda must be in [0, 1]")
+        if not (0.0 <= self.gamma <= 1.0 and 0.0 <= self.lam <= 1.0):
+            raise ValueError("gamma and lam must be in [0, 1]")
         if not (self.clip > 0 and self.actor_lr >= 0 and self.critic_lr >= 0 and self.max_grad_norm > 0):
             raise ValueError("clip and max_grad_norm must be > 0, learning rates ≥ 0")
         if self.epochs < 1 or self.chunk < 1 or self.minibatch < 1:
             raise ValueError("epochs, chunk and minibatch must be ≥ 1")
+
+    @classmethod
+    def of(cls, finetune: FinetuneConfig, ppo: PPOParams) -> "PPOConfig":
+        """The pipeline's PPO: params' `ppo` section with `finetune`'s shared values."""
+        f = finetune
+        return cls(**asdict(ppo), gamma=f.gamma, lam=f.lam, actor_lr=f.actor_lr, critic_lr=f.critic_lr,
+                   entropy=f.entropy, penalty=f.penalty)
 
 
 class PPOState(eqx.Module):
@@ -156,7 +168,7 @@ class PPO:
         c = self.config
         T, L = len(data["reward"]), c.chunk
         n = math.ceil(T / L)
-        advantages, returns = gae(data["reward"], data["value"], data["bootstrap"], c.gamma, c.gae_lambda)
+        advantages, returns = gae(data["reward"], data["value"], data["bootstrap"], c.gamma, c.lam)
         advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
 
         def chunked(a):
@@ -212,8 +224,7 @@ class PPO:
         actor = eqx.apply_updates(s.actor, up_a).project()
         critic = eqx.apply_updates(s.critic, up_c).project()
         new = (actor, critic, opt_a, opt_c)
-        leaves = jax.tree.leaves(eqx.filter((loss, grads, new), eqx.is_inexact_array))
-        ok = jnp.all(jnp.stack([jnp.all(jnp.isfinite(leaf)) for leaf in leaves]))
+        ok = all_finite(eqx.filter((loss, grads, new), eqx.is_inexact_array))
         old = (s.actor, s.critic, s.opt_actor, s.opt_critic)
         actor, critic, opt_a, opt_c = jax.tree.map(lambda n, o: jnp.where(ok, n, o), new, old)
         s = PPOState(actor, critic, s.actor_pre, opt_a, opt_c, s.key, s.skipped + (~ok).astype(jnp.int32))

@@ -1,0 +1,209 @@
+"""The pipeline's stages as functions of the typed params (rtrrl.config): `run_<stage>(params, task, cell, seed)`
+writes the stage's files and returns its results (docs/design.md § Configuration, § Outputs).
+
+experiments/stage.py (what `dvc repro` runs), the experiment commands and the sweeps call these. A file
+argument left at None is the pipeline's path (`Task.outputs`) for the stage's main output; an optional side
+output (a history, a summary, trajectories, an MCAP log) is written only when given.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Literal
+
+import jax
+import numpy as np
+from tqdm import tqdm
+
+from rtrrl.checkpoint import load_model, save_model
+from rtrrl.config import ModelConfig, Params, params_to_dict
+from rtrrl.envs.carracing import SELECT_SEEDS
+from rtrrl.envs.wrappers import SteeringShift
+from rtrrl.model import ModelSpec
+from rtrrl.tasks import Task
+from rtrrl.train.bc import BCConfig, DemosTooShort, train_bc
+from rtrrl.train.evaluate import closed_loop_score, evaluate
+from rtrrl.train.finetune import LapCheckpoints, finetune, find_wrapper
+from rtrrl.train.ppo import PPOConfig, ppo_finetune
+
+#: The fine-tuning stages whose steering is shifted after N_s steps (shift_sun: LineTracking's sun too).
+SHIFTED = ("shift", "shift_sun")
+#: The evaluated model → the fine-tuning stage that made it (None: the pretrained checkpoint).
+EVALUATED = {"pretrained": None, "finetuned": "finetune", "ppo": "ppo"}
+
+
+def write_json(path: Path, data) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(data, indent=1))
+
+
+def run_record(params: Params, stage: str, cell: str, seed, checkpoint) -> dict:
+    """What an MCAP log's metadata says about the run."""
+    return {"stage": stage, "cell": cell, "seed": seed, "checkpoint": str(checkpoint),
+            "params": json.dumps(params_to_dict(params))}
+
+
+# -- demos -------------------------------------------------------------------------------------------------
+def run_demos(params: Params, task: Task, *, out: Path | None = None, **recording) -> dict:
+    """Record the task's demonstrations into `out` (+ summary.json); `recording`: CarRacing's `human`, `first_track`."""
+    out = Path(out or task.outputs.demos)
+    rows = task.record_demos(params, out, **recording)
+    write_json(out / "summary.json", rows)
+    return {"episodes": rows}
+
+
+# -- pretrain ----------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class PretrainOptions:
+    """Pretraining settings outside params.yaml: the demonstrated actions' margin inside the box, where windows
+    start, and how `pretrain.keep_best` scores an epoch (`driving`: the mode policy's mean return on the
+    CarRacing tracks `select_tracks`, or on `select_laps` LineTracking laps of its selection layout)."""
+
+    action_margin: float = BCConfig.action_margin
+    carry_state: bool = BCConfig.carry_state
+    select_by: Literal["driving", "val_loss"] = "driving"
+    select_tracks: tuple[int, ...] = SELECT_SEEDS
+    select_laps: int = 2
+
+
+def model_spec(model: ModelConfig, task: Task, cell: str, obs_shape) -> ModelSpec:
+    options = {"rule": model.ctrnn_rule} if cell == "ctrnn" else {}
+    return ModelSpec(cell, model.hidden, task.action_scale, tuple(obs_shape), latent=model.latent,
+                     cell_options=options, obs_max=task.obs_max)
+
+
+def bc_config(params: Params, task: Task, options: PretrainOptions) -> BCConfig:
+    t = params.pretrain
+    return BCConfig(epochs=t.epochs, lr=t.lr, seq_len=t.seq_len, batch_size=t.batch_size,
+                    val_fraction=t.val_fraction, rec_weight=t.rec_weight, action_margin=options.action_margin,
+                    keep_best=t.keep_best, select_from=t.select_from, select_every=t.select_every, shift=t.shift,
+                    carry_state=options.carry_state, censor_low=task.censor_low(t.censor))
+
+
+def selection_score(params: Params, task: Task, options: PretrainOptions, spec: ModelSpec):
+    """(score, env to close) of the closed-loop model selection; (None, None) unless keep_best by driving."""
+    if not (params.pretrain.keep_best and options.select_by == "driving"):
+        return None, None
+    env, seeds = task.selection(params, options.select_tracks, options.select_laps)
+    return closed_loop_score(env, spec.policy, seeds), env
+
+
+def run_pretrain(params: Params, task: Task, cell: str, seed: int, *, demos: Path | None = None,
+                 out: Path | None = None, history: Path | None = None,
+                 options: PretrainOptions = PretrainOptions()) -> dict:
+    """Behaviour cloning of (cell, seed) on the task's demonstrations; writes the checkpoint `out` (and the
+    per-epoch `history`); returns {"checkpoint", "history"}. Raises `DemoFormatError`, `DemosTooShort`."""
+    demos, out = Path(demos or task.outputs.demos), Path(out or task.outputs.checkpoint(cell, seed))
+    episodes = task.load_demos(demos)
+    spec = model_spec(params.model, task, cell, episodes[0][0].shape[1:])
+    config = bc_config(params, task, options)
+    key_model, key_train = jax.random.split(jax.random.PRNGKey(seed))
+    bar = tqdm(total=config.epochs, desc=f"pretrain {cell} seed {seed}", unit="epoch")
+
+    def on_epoch(epoch, row):
+        bar.update(1)
+        bar.set_postfix(train=f"{row['train_loss']:.3f}", val=f"{row.get('val_loss', float('nan')):.3f}")
+
+    score, env = selection_score(params, task, options, spec)
+    try:
+        model, rows = train_bc(spec.build(key_model), spec.policy, episodes, config, key=key_train,
+                               on_epoch=on_epoch, score=score)
+    except DemosTooShort:
+        bar.leave = False  # the bar leaves no line: the caller's message is the only one
+        bar.clear()
+        raise
+    finally:
+        bar.close()
+        if env is not None:
+            env.close()
+    meta = {"stage": "pretrain", "seed": seed, "demos": str(demos), "history": rows, "bc": config.__dict__}
+    save_model(out, spec, model, meta)
+    if history is not None:
+        write_json(history, rows)
+    return {"checkpoint": str(out), "history": rows}
+
+
+# -- evaluate ----------------------------------------------------------------------------------------------
+def evaluated_checkpoint(task: Task, model: str, cell: str, seed: int) -> Path:
+    stage = EVALUATED[model]
+    return task.outputs.checkpoint(cell, seed) if stage is None else task.outputs.run(stage, cell, seed) / "actor.eqx"
+
+
+def episode_row(task: Task, result: dict) -> dict:
+    """One evaluation episode's row: what every task reports, then the task's own columns."""
+    info = result["info"]
+    return {"seed": result["seed"], "return": result["return"], "steps": result["steps"],
+            "lap_finished": bool(info.get("lap_finished", 0.0)), "sigma": result["sigma"],
+            **task.summarise_trace(result["trace"]), **task.episode_row(result)}
+
+
+def run_evaluate(params: Params, task: Task, cell: str | None, seed: int, *, model: str = "pretrained",
+                 checkpoint: Path | None = None, out: Path | None = None, trajectories: Path | None = None,
+                 log: Path | None = None, sample_seed: int | None = None) -> dict:
+    """Closed-loop evaluation of the `model` of (cell, seed) (or of `checkpoint`) on the task's evaluation
+    episodes, with the mode action, or sampled actions with `sample_seed`; writes the summary `out` (and the
+    per-step `trajectories`, the MCAP `log`); returns the summary."""
+    checkpoint = Path(checkpoint or evaluated_checkpoint(task, model, cell, seed))
+    out = Path(out or task.outputs.metrics(f"eval_{model}", cell, seed))
+    spec, net, meta = load_model(checkpoint, expect=None if cell is None else {"cell": cell})
+    env = task.make_env(params, log=log, run=run_record(params, "evaluate", spec.cell, seed, checkpoint))
+    results = []
+    try:
+        for i, reset_seed in enumerate(tqdm(task.eval_seeds(params, seed), desc="evaluate", unit="episode")):
+            key = None if sample_seed is None else jax.random.fold_in(jax.random.PRNGKey(sample_seed), i)
+            (r,) = evaluate(env, net.actor, spec.policy, [reset_seed], encode=net.encode, record=task.record,
+                            sample_key=key)
+            results.append(r)
+    finally:
+        env.close()
+    rows = [episode_row(task, r) for r in results]
+    summary = {"checkpoint": str(checkpoint), "cell": spec.cell, "stage": meta.get("stage"), "task": task.name,
+               "actions": "mode" if sample_seed is None else f"sampled (seed {sample_seed})",
+               "episodes": rows, "median_return": float(np.median([r["return"] for r in rows])),
+               "total_return": float(np.sum([r["return"] for r in rows])), **task.eval_totals(rows)}
+    write_json(out, summary)
+    if trajectories is not None:
+        Path(trajectories).parent.mkdir(parents=True, exist_ok=True)
+        np.savez(trajectories, **{f"episode_{i}": np.asarray(r["trace"], np.float32) for i, r in enumerate(results)})
+    return summary
+
+
+# -- finetune, shift, shift_sun, ppo -----------------------------------------------------------------------
+def log_path(out: Path) -> Path:
+    """OUT/log.mcap for a new run, OUT/log.from-lap-NNN.mcap when resuming after NNN finished laps."""
+    done = len(LapCheckpoints(out).load()[0])
+    return out / ("log.mcap" if done == 0 else f"log.from-lap-{done:03d}.mcap")
+
+
+def run_finetune(params: Params, task: Task, cell: str | None, seed: int, *, stage: str = "finetune",
+                 checkpoint: Path | None = None, out: Path | None = None, summary: Path | None = None,
+                 on_lap: Callable[[dict], None] | None = None, progress: bool = True) -> dict:
+    """Fine-tune the pretrained (cell, seed) (or `checkpoint`) lap by lap into the run folder `out` (resumable):
+    RTRRL, with the steering shift at the `SHIFTED` stages, or the PPO baseline at stage "ppo". Writes the
+    lap summaries to `summary` too; returns {"laps", "final_return"}."""
+    checkpoint = Path(checkpoint or task.outputs.checkpoint(cell, seed))
+    out = Path(out or task.outputs.run(stage, cell, seed))
+    spec, model, _ = load_model(checkpoint, expect=None if cell is None else {"cell": cell})
+    shifted = stage in SHIFTED
+    laps = task.setting(params, "shift_laps" if shifted else "laps")
+    shift = (task.setting(params, "shift_delta"), task.setting(params, "shift_after")) if shifted else None
+    config, run_laps = ((PPOConfig.of(params.finetune, params.ppo), ppo_finetune) if stage == "ppo" else
+                        (params.finetune.agent_config(), finetune))
+    log = log_path(out) if task.logs_mcap else None
+    env = task.make_env(params, shift=shift, sun=stage == "shift_sun", log=log,
+                        run=run_record(params, stage, spec.cell, seed, checkpoint))
+    try:
+        lap_rows = run_laps(
+            env, spec, model, config, out, laps=laps, seed=seed, track_seed=task.finetune_track(params),
+            summed_info=task.summed_info, record=task.record, summarise_trace=task.summarise_trace,
+            step_counter=lambda e: find_wrapper(e, SteeringShift), on_lap=on_lap, progress=progress,
+        )
+    finally:
+        env.close()
+    result = {"laps": lap_rows, "final_return": lap_rows[-1]["return"]}
+    if summary is not None:
+        write_json(summary, result)
+    return result

@@ -120,7 +120,7 @@ def run_one(cell: str, seed: int, args: argparse.Namespace) -> dict:
     from rtrrl.envs.carracing import trajectory_point
     from rtrrl.stages import bc_config, model_spec, selection_score
     from rtrrl.train.bc import train_bc
-    from rtrrl.train.evaluate import evaluate
+    from rtrrl.train.closed_loop import evaluate
 
     started = time.perf_counter()
     task, params, options = TASKS[DEFAULT_TASK], args.params, options_of(args)

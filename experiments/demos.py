@@ -7,7 +7,7 @@
 CarRacing: one .npz per episode (rtrrl/data/carracing_demos.py). LineTracking: one MMDVS-LF session folder per
 episode (one .npz per event frame, rtrrl/data/mmdvs.py) driven by scripted non-experts whose style and line
 layout cycle through `--styles` and `--layouts`; each session's run is also logged to session_NNN/log.mcap
-(rtrrl/demos.py). Defaults are the paper profile's (params.yaml in git; --params, --set as for every command).
+(rtrrl/recording.py). Defaults are the paper profile's (params.yaml in git; --params, --set as for every command).
 """
 
 from __future__ import annotations

@@ -2,9 +2,9 @@
 
     python experiments/pendulum.py --cell lru --seeds 0 1 2
 
-Per seed: record 30 episodes of the timid swinger (rtrrl/envs/pendulum.py), clone it into a recurrent policy
+Per seed: record 30 episodes of the timid swinger (rtrrl/envs/masked_pendulum.py), clone it into a recurrent policy
 (BC, 60 epochs), fine-tune that policy online with RTRRL (rewards × 0.1), and print the mean mode-action
-return on 20 fixed reset seeds before and after (rtrrl/train/pendulum.py). The RTRRL flags start from the
+return on 20 fixed reset seeds before and after (rtrrl/train/pendulum_study.py). The RTRRL flags start from the
 study's recipe (`study_recipe`), not params.yaml's: Adam on both networks, γ 0.98, λ 0.9, α_C 1e-3, α_A 0 for
 the first --delay-steps, then decaying linearly from 1e-4 to 1e-5 by the last step.
 """
@@ -20,7 +20,7 @@ from rtrrl.cells import CELLS
 from rtrrl.cli import add_flags, add_params_arguments, params_from_args
 from rtrrl.config import Params
 from rtrrl.tasks import DEFAULT_TASK, TASKS
-from rtrrl.train.pendulum import PendulumStudy, clone_and_fine_tune, study_recipe
+from rtrrl.train.pendulum_study import PendulumStudy, clone_and_fine_tune, study_recipe
 
 
 def parse_args(argv=None) -> argparse.Namespace:

@@ -8,7 +8,7 @@
 Every measured function is jitted and takes and returns one flat buffer (see `rtrrl.flat`), as the
 fine-tuning loop does; the numbers are wall-clock latencies of single calls including dispatch. `carracing`
 times the environments alone (no JAX): gymnasium's CarRacing-v3 against `rtrrl.envs.fast_carracing`; then
-the end-to-end RTRRL fine-tuning run (`rtrrl.train.finetune.finetune`, `--laps` laps) on each of the two.
+the end-to-end RTRRL fine-tuning run (`rtrrl.train.lap_run.rtrrl_finetune`, `--laps` laps) on each of the two.
 """
 
 from __future__ import annotations
@@ -253,7 +253,7 @@ def bench_carracing_finetune(laps: int, checkpoint: Path | None) -> tuple[list[d
     from rtrrl.config import FinetuneConfig
     from rtrrl.envs.carracing import FINETUNE_SEED, make_carracing
     from rtrrl.tasks import CARRACING
-    from rtrrl.train.finetune import finetune
+    from rtrrl.train.lap_run import rtrrl_finetune
 
     task, config = CARRACING, FinetuneConfig(laps=laps).agent_config()
     if checkpoint is not None:
@@ -271,7 +271,7 @@ def bench_carracing_finetune(laps: int, checkpoint: Path | None) -> tuple[list[d
         with tempfile.TemporaryDirectory() as folder:
             start = time.perf_counter()
             try:
-                summaries = finetune(env, spec, model, config, Path(folder), laps=count, seed=0,
+                summaries = rtrrl_finetune(env, spec, model, config, Path(folder), laps=count, seed=0,
                                      track_seed=FINETUNE_SEED, summed_info=task.summed_info, record=task.record,
                                      progress=False)
             finally:

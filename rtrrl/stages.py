@@ -24,9 +24,9 @@ from rtrrl.envs.wrappers import SteeringShift
 from rtrrl.model import ModelSpec
 from rtrrl.tasks import Task
 from rtrrl.train.bc import BCConfig, DemosTooShort, train_bc
-from rtrrl.train.evaluate import closed_loop_score, evaluate
-from rtrrl.train.finetune import LapCheckpoints, finetune, find_wrapper
-from rtrrl.train.ppo import PPOConfig, ppo_finetune
+from rtrrl.train.closed_loop import closed_loop_score, evaluate
+from rtrrl.train.lap_run import RTRRL, LapCheckpoints, find_wrapper, run_laps
+from rtrrl.train.ppo import PPOConfig, PPOLaps
 
 #: The fine-tuning stages whose steering is shifted after N_s steps (shift_sun: LineTracking's sun too).
 SHIFTED = ("shift", "shift_sun")
@@ -190,14 +190,14 @@ def run_finetune(params: Params, task: Task, cell: str | None, seed: int, *, sta
     shifted = stage in SHIFTED
     laps = task.setting(params, "shift_laps" if shifted else "laps")
     shift = (task.setting(params, "shift_delta"), task.setting(params, "shift_after")) if shifted else None
-    config, run_laps = ((PPOConfig.of(params.finetune, params.ppo), ppo_finetune) if stage == "ppo" else
-                        (params.finetune.agent_config(), finetune))
+    algorithm = PPOLaps(PPOConfig.of(params.finetune, params.ppo)) if stage == "ppo" else \
+        RTRRL(params.finetune.agent_config())
     log = log_path(out) if task.logs_mcap else None
     env = task.make_env(params, shift=shift, sun=stage == "shift_sun", log=log,
                         run=run_record(params, stage, spec.cell, seed, checkpoint))
     try:
         lap_rows = run_laps(
-            env, spec, model, config, out, laps=laps, seed=seed, track_seed=task.finetune_track(params),
+            env, spec, model, algorithm, out, laps=laps, seed=seed, track_seed=task.finetune_track(params),
             summed_info=task.summed_info, record=task.record, summarise_trace=task.summarise_trace,
             step_counter=lambda e: find_wrapper(e, SteeringShift), on_lap=on_lap, progress=progress,
         )

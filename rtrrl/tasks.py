@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 
-from rtrrl import demos
+from rtrrl import recording
 from rtrrl.data import carracing_demos, mmdvs
 from rtrrl.envs import carracing, line_tracking
 from rtrrl.envs.line_tracking import LineTrackingConfig, SunConfig
@@ -119,7 +119,7 @@ def _carracing_totals(rows: list[dict]) -> dict:
 
 CARRACING = Task(
     "carracing", carracing.ACTION_NAMES, carracing.ACTION_LOW, carracing.ACTION_HIGH, 255.0, _carracing_demos,
-    record_demos=lambda p, out, **options: demos.record_carracing(out, p.demos.episodes, p.demos.frames,
+    record_demos=lambda p, out, **options: recording.record_carracing(out, p.demos.episodes, p.demos.frames,
                                                                    p.demos.driver_seed, p.env.renderer, **options),
     demo_options=("human", "first_track"),
     make_env=_carracing_env,
@@ -157,7 +157,7 @@ def _linetracking_env(p: "Params", *, shift=None, sun=False, log=None, run=None)
 
 def _linetracking_demos(p: "Params", out: Path):
     lt = p.linetracking
-    return demos.record_linetracking(out, lt.sessions, lt.frames, p.demos.driver_seed, lt.styles, lt.demo_layouts,
+    return recording.record_linetracking(out, lt.sessions, lt.frames, p.demos.driver_seed, lt.styles, lt.demo_layouts,
                                      lt.event_frame_every)
 
 

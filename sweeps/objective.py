@@ -42,7 +42,7 @@ def with_finetune(params: Params, values: dict) -> Params:
 
 
 def report_lap(trial: optuna.Trial, mlrun, lap_returns: list[float], seed: int, lap: dict):
-    """`finetune`'s `on_lap`: the lap's return to MLflow (written now) and the running mean to Optuna."""
+    """`run_finetune`'s `on_lap`: the lap's return to MLflow (written now) and the running mean to Optuna."""
     lap_returns.append(lap["return"])
     if not math.isfinite(lap["return"]) or lap["mean_skipped"] > 0 or lap["mean_restored"] > 0:
         raise Diverged(f"trial {trial.number}: non-finite updates in lap {lap['lap']}")

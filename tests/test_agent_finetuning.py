@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rtrrl.train.pendulum import PendulumStudy, clone_and_fine_tune, study_agent_config
+from rtrrl.train.pendulum_study import PendulumStudy, clone_and_fine_tune, study_agent_config
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
 

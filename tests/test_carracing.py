@@ -15,7 +15,7 @@ from rtrrl.data.carracing_demos import DemoFormatError, load_episode
 from rtrrl.envs.carracing import FINETUNE_SEED, CentrelinePenalty, SteeringShift, make_carracing, trajectory_point
 from rtrrl.optim import Schedule
 from rtrrl.tasks import TASKS
-from rtrrl.train.finetune import finetune
+from rtrrl.train.lap_run import rtrrl_finetune
 from rtrrl.train.ppo import PPOConfig, ppo_finetune
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
@@ -142,7 +142,7 @@ def test_pipeline_demos_pretrain_evaluate_finetune_resume(tmp_path):
         return trajectory_point(env, info)
 
     with pytest.raises(KeyboardInterrupt):
-        finetune(env, spec, model, config, run, laps=3, record=dies_in_lap_two,
+        rtrrl_finetune(env, spec, model, config, run, laps=3, record=dies_in_lap_two,
                  summarise_trace=TASKS["carracing"].summarise_trace, progress=False)
     finished = [json.loads(line) for line in (run / "laps.jsonl").read_text().splitlines()]
     assert [lap["lap"] for lap in finished] == [0, 1]
@@ -212,7 +212,7 @@ def test_a_checkpoint_made_for_the_old_asymmetric_box_is_refused_naming_both_box
 
 def test_a_lap_is_committed_by_the_state_file_whatever_laps_jsonl_shows(tmp_path):
     from rtrrl.flat import Buffers
-    from rtrrl.train.finetune import LapCheckpoints
+    from rtrrl.train.lap_run import LapCheckpoints
 
     store = LapCheckpoints(tmp_path)
     buffers = Buffers(np.ones(4, np.float32), np.zeros(2, np.uint32))
@@ -227,7 +227,7 @@ def test_a_lap_is_committed_by_the_state_file_whatever_laps_jsonl_shows(tmp_path
 
 def test_a_diverged_lap_stops_the_run_and_is_not_recorded(tmp_path):
     from rtrrl.flat import Buffers
-    from rtrrl.train.finetune import LapRun, RunDiverged
+    from rtrrl.train.lap_run import LapRun, RunDiverged
 
     buffers = Buffers(np.ones(4, np.float32), np.zeros(2, np.uint32))
     run = LapRun(tmp_path, laps=3, progress=False)

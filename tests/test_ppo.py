@@ -35,8 +35,7 @@ def test_replaying_the_chunks_from_their_stored_states_reproduces_the_rollout(ce
     """Before any update the replayed log π and v̂ equal the rollout's: ratio 1 on every valid step,
     also across chunk borders and in the last, padded chunk (T = 50 is not a multiple of 16)."""
     env, ppo, s = make_ppo(cell, length=50, chunk=16)
-    obs, _ = env.reset(seed=0)
-    s, data, summary, _ = ppo.rollout(env, s, obs)
+    s, data, summary, _ = ppo.rollout(env, s, seed=0)
     assert summary["steps"] == 50
     n, chunks = ppo.chunks(data)
     assert n == 4 and chunks["x"].shape == (5, 16, 2)
@@ -52,13 +51,11 @@ def test_replaying_the_chunks_from_their_stored_states_reproduces_the_rollout(ce
 def test_ppo_learns_to_recall_a_cue():
     env, ppo, s = make_ppo("lru", length=8, gamma=0.9, lam=0.9, actor_lr=3e-3, critic_lr=3e-3,
                            penalty=0.0, chunk=8, minibatch=1)
-    obs, _ = env.reset(seed=0)
     returns = []
-    for _ in range(300):
-        s, data, summary, _ = ppo.rollout(env, s, obs)
+    for episode in range(300):
+        s, data, summary, _ = ppo.rollout(env, s, seed=0 if episode == 0 else None)
         s, _ = ppo.update(s, data)
         returns.append(summary["return"])
-        obs, _ = env.reset()
     first, last = np.mean(returns[:30]), np.mean(returns[-30:])
     print(f"PPO on CueRecall: first 10 % {first:.2f}, last 10 % {last:.2f}")
     assert last >= first + 3.0
@@ -68,8 +65,7 @@ def test_ppo_learns_to_recall_a_cue():
 
 def test_an_update_with_zero_learning_rates_changes_nothing():
     env, ppo, s = make_ppo("lru", length=20, actor_lr=0.0, critic_lr=0.0, chunk=8)
-    obs, _ = env.reset(seed=0)
-    s, data, _, _ = ppo.rollout(env, s, obs)
+    s, data, _, _ = ppo.rollout(env, s, seed=0)
     frozen, metrics = ppo.update(s, data)
     same = jax.tree.map(lambda a, b: bool(jnp.all(a == b)), (frozen.actor, frozen.critic), (s.actor, s.critic))
     assert all(jax.tree.leaves(same))

@@ -79,13 +79,6 @@ class ScaleObservation(gym.ObservationWrapper):
 RENDERERS = ("fast", "stock")  # rtrrl.envs.fast_carracing (the same frames, ≈ 3× faster steps) or gymnasium's own
 
 
-def add_renderer_argument(parser):
-    """--renderer, for every command that makes a CarRacing."""
-    parser.add_argument("--renderer", choices=RENDERERS, default="fast",
-                        help="CarRacing renderer: 'fast' (ours: byte-identical frames, ≈ 3× faster steps) or "
-                             "'stock' (gymnasium's CarRacing-v3)")
-
-
 def make_carracing(
     penalty_k: float = 0.1,
     *,

@@ -17,7 +17,7 @@ CarRacing the car is drawn into the frame, so the road moves with the car and th
 still fits the picture.
 
 Model selection (`keep_best`): the epoch with the best score, e.g. the closed-loop return on validation
-tracks (`rtrrl.train.evaluate.closed_loop_score`). Measured on CarRacing: the clones' closed-loop return
+tracks (`rtrrl.train.closed_loop.closed_loop_score`). Measured on CarRacing: the clones' closed-loop return
 swings by hundreds from one epoch to the next while the validation NLL only rises.
 
 Demonstrated actions map to the pre-squash u = atanh(a / m) (the policy's symmetric box, m = max |a|),
@@ -40,6 +40,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from rtrrl.model import BCModel
 from rtrrl.policy import TanhGaussian
 
 

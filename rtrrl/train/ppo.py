@@ -19,7 +19,6 @@ update whose loss or gradient is not finite is skipped and counted.
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import asdict, dataclass
 from typing import Callable
 
@@ -32,12 +31,11 @@ import optax
 from rtrrl.agent import AgentConfig
 from rtrrl.config import FinetuneConfig, PPOParams
 from rtrrl.flat import Flattener
-from rtrrl.guard import all_finite
 from rtrrl.model import build_network
 from rtrrl.networks import RecurrentNet
 from rtrrl.policy import TanhGaussian
-from rtrrl.train.finetune import LapRun, frozen_encoder
-from rtrrl.train.online import EpisodeLog
+from rtrrl.train.lap_run import frozen_encoder, run_laps
+from rtrrl.train.online import run_episodes
 
 
 #: RTRRL's defaults, which PPO shares ("the same hyperparameters").
@@ -129,38 +127,13 @@ class PPO:
         u = self.policy.sample(key, z)
         return (a_state, c_state), x, u, self.policy.log_prob(z, u), v[0], self.policy.squash(u)
 
-    def rollout(self, env, s: PPOState, obs, *, summed_info=(), record=None):
-        """Drive one episode from its first observation `obs` with sampled actions; returns
-        (s, rollout data for `update`, the episode's summary, its per-step `record(env, info)` trace).
-        """
-        L = self.config.chunk
-        states = (s.actor.cell.init_state(), s.critic.cell.init_state())
-        key, keys = jax.random.split(s.key)
-        xs, us, logps, values, rewards, starts = [], [], [], [], [], []
-        log, done, terminated = EpisodeLog(), False, False
-        while not done:
-            if log.steps % L == 0:
-                starts.append(states)
-            t0 = time.perf_counter()
-            states, x, u, logp, v, action = self._act(s.actor, s.critic, states, jnp.asarray(obs), log.steps == 0,
-                                                      jax.random.fold_in(keys, log.steps))
-            action = np.asarray(action)
-            t1 = time.perf_counter()
-            obs, reward, terminated, truncated, info = env.step(action)
-            log.env_seconds += time.perf_counter() - t1
-            log.agent_seconds += t1 - t0
-            if record is not None:
-                log.trace.append(record(env, info))
-            log.add(float(reward), info, summed_info)
-            xs.append(x), us.append(u), logps.append(logp), values.append(v), rewards.append(float(reward))
-            done = terminated or truncated
-        t0 = time.perf_counter()
-        bootstrap = 0.0 if terminated else float(self._value(s.critic, states[1], jnp.asarray(obs)))
-        log.agent_seconds += time.perf_counter() - t0
-        data = {"x": jnp.stack(xs), "u": jnp.stack(us), "logp": jnp.stack(logps),
-                "value": np.asarray(jnp.stack(values), np.float64), "reward": np.asarray(rewards),
-                "bootstrap": bootstrap, "starts": _stack(starts)}
-        return eqx.tree_at(lambda m: m.key, s, key), data, log.summary(), log.trace
+    def rollout(self, env, s: PPOState, *, seed: int | None = None, summed_info=(), record=None):
+        """Drive one episode from `env.reset(seed=seed)` with sampled actions; returns (s, rollout data for
+        `update`, the episode's summary, its per-step `record(env, info)` trace)."""
+        driver, episode = PPOLearner(self, s, learn=False), []
+        run_episodes(env, driver, lambda i: seed, episodes=1, reset_after_last=False, summed_info=summed_info,
+                     record=record, on_episode=lambda i, summary, log: episode.extend([summary, log.trace]))
+        return driver.state, driver.data, *episode
 
     # -- update ----------------------------------------------------------------------------------
     def chunks(self, data):
@@ -224,7 +197,10 @@ class PPO:
         actor = eqx.apply_updates(s.actor, up_a).project()
         critic = eqx.apply_updates(s.critic, up_c).project()
         new = (actor, critic, opt_a, opt_c)
-        ok = all_finite(eqx.filter((loss, grads, new), eqx.is_inexact_array))
+        # one reduction per leaf: `rtrrl.guard.all_finite`'s concatenation changes how XLA fuses the update, and
+        # with it the last bits of some updated parameters
+        leaves = jax.tree.leaves(eqx.filter((loss, grads, new), eqx.is_inexact_array))
+        ok = jnp.all(jnp.stack([jnp.all(jnp.isfinite(leaf)) for leaf in leaves]))
         old = (s.actor, s.critic, s.opt_actor, s.opt_critic)
         actor, critic, opt_a, opt_c = jax.tree.map(lambda n, o: jnp.where(ok, n, o), new, old)
         s = PPOState(actor, critic, s.actor_pre, opt_a, opt_c, s.key, s.skipped + (~ok).astype(jnp.int32))
@@ -249,42 +225,82 @@ class PPO:
         return s, means
 
 
-def ppo_finetune(
-    env,
-    spec,
-    model,
-    config: PPOConfig,
-    folder,
-    *,
-    laps: int,
-    seed: int = 0,
-    track_seed: int | None = None,
-    summed_info: tuple[str, ...] = (),
-    record: Callable | None = None,
-    summarise_trace: Callable | None = None,
-    step_counter: Callable | None = None,
-    on_lap: Callable[[dict], None] | None = None,
-    progress: bool = True,
-) -> list[dict]:
-    """PPO counterpart of `rtrrl.train.finetune.finetune` (same arguments, run folder and resume): one rollout
-    and one update per lap; the checkpoint after a lap holds the actor, critic and both optimisers.
-    """
-    ppo = PPO(spec.policy, config, frozen_encoder(model))
-    k_critic, k_run = jax.random.split(jax.random.PRNGKey(seed))
-    critic = build_network(spec.cell, spec.input_size, spec.hidden, 1, k_critic, spec.cell_options)
-    state = ppo.init(k_run, model.actor, critic)
-    flat = Flattener.of(state)
-    run = LapRun(folder, laps, env=env, step_counter=step_counter, desc=f"ppo {spec.cell}", on_lap=on_lap,
-                 progress=progress, summarise_trace=summarise_trace)
-    if run.buffers is not None:
-        state = flat.unpack(run.buffers)
-    obs, _ = env.reset(seed=seed if track_seed is None else track_seed)
-    for _ in range(run.remaining):
-        state, data, summary, trace = ppo.rollout(env, state, obs, summed_info=summed_info, record=record)
-        t0 = time.perf_counter()
-        state, metrics = ppo.update(state, data)
-        summary["agent_seconds"] += time.perf_counter() - t0
-        summary |= metrics | {"skipped_updates": int(state.skipped)}
-        run.lap_done(summary, trace, flat.pack(state))
-        obs, _ = env.reset(seed=track_seed)
-    return run.finish(spec, model, state.actor, {"stage": "ppo", "seed": seed})
+class PPOLearner:
+    """PPO as a `Driver` (rtrrl.train.online): per episode it stores the encoded inputs x_t, the samples u_t,
+    log π_old(u_t), v̂_old, rewards and both networks' recurrent states every `chunk` steps; at the episode's end
+    it bootstraps (v̂ of the last observation after a truncation, 0 after a termination) and, with `learn`,
+    updates (`PPO.update`)."""
+
+    metric_names, gamma = (), 1.0
+
+    def __init__(self, ppo: "PPO", state: PPOState, learn: bool = True):
+        self.ppo, self.state, self.learn = ppo, state, learn
+
+    @property
+    def buffers(self):
+        return Flattener.of(self.state).pack(self.state)
+
+    @property
+    def actor(self) -> RecurrentNet:
+        return self.state.actor
+
+    def begin(self, obs):
+        s = self.state
+        self.states = (s.actor.cell.init_state(), s.critic.cell.init_state())
+        key, self.keys = jax.random.split(s.key)
+        self.state = eqx.tree_at(lambda m: m.key, s, key)
+        self.steps = {name: [] for name in ("x", "u", "logp", "value", "reward", "starts")}
+        return self._act(obs)
+
+    def _act(self, obs):
+        s, t, stored = self.state, len(self.steps["x"]), self.steps
+        if t % self.ppo.config.chunk == 0:
+            stored["starts"].append(self.states)
+        self.states, x, u, logp, v, action = self.ppo._act(s.actor, s.critic, self.states, jnp.asarray(obs), t == 0,
+                                                           jax.random.fold_in(self.keys, t))
+        for name, value in (("x", x), ("u", u), ("logp", logp), ("value", v)):
+            stored[name].append(value)
+        return action
+
+    def step(self, obs, reward, terminated, truncated, obs_start):
+        self.steps["reward"].append(reward)
+        if not (terminated or truncated):
+            return self._act(obs), None
+        self.bootstrap = 0.0 if terminated else float(self.ppo._value(self.state.critic, self.states[1], jnp.asarray(obs)))
+        return None, None
+
+    @property
+    def data(self) -> dict:
+        """The episode's rollout data for `PPO.update`."""
+        d = self.steps
+        return {"x": jnp.stack(d["x"]), "u": jnp.stack(d["u"]), "logp": jnp.stack(d["logp"]),
+                "value": np.asarray(jnp.stack(d["value"]), np.float64), "reward": np.asarray(d["reward"]),
+                "bootstrap": self.bootstrap, "starts": _stack(d["starts"])}
+
+    def end(self) -> dict:
+        if not self.learn:
+            return {}
+        self.state, metrics = self.ppo.update(self.state, self.data)
+        return metrics | {"skipped_updates": int(self.state.skipped)}
+
+
+@dataclass(frozen=True)
+class PPOLaps:
+    """The PPO baseline in a lap-by-lap run (`rtrrl.train.lap_run.run_laps`): one rollout and one update per
+    lap; the checkpoint after a lap holds the actor, the fresh critic and both optimisers."""
+
+    config: PPOConfig
+    stage: str = "ppo"
+
+    def driver(self, spec, model, seed: int, buffers) -> PPOLearner:
+        ppo = PPO(spec.policy, self.config, frozen_encoder(model))
+        k_critic, k_run = jax.random.split(jax.random.PRNGKey(seed))
+        critic = build_network(spec.cell, spec.input_size, spec.hidden, 1, k_critic, spec.cell_options)
+        state = ppo.init(k_run, model.actor, critic)
+        return PPOLearner(ppo, state if buffers is None else Flattener.of(state).unpack(buffers))
+
+
+def ppo_finetune(env, spec, model, config: PPOConfig, folder, **laps) -> list[dict]:
+    """PPO lap by lap: `run_laps` with `PPOLaps(config)` (the arguments, run folder and resume of
+    `rtrrl.train.lap_run.rtrrl_finetune`)."""
+    return run_laps(env, spec, model, PPOLaps(config), folder, **laps)

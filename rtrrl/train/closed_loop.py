@@ -12,6 +12,7 @@ import numpy as np
 
 from rtrrl.networks import RecurrentNet
 from rtrrl.policy import TanhGaussian
+from rtrrl.train.online import run_episodes
 
 
 @eqx.filter_jit
@@ -24,6 +25,33 @@ def act(actor: RecurrentNet, encode: Callable | None, policy: TanhGaussian, samp
     key, k = jax.random.split(key)
     action = policy.squash(policy.sample(k, z)) if sampled else policy.mode(z)
     return state, action, sigma, key
+
+
+class PolicyDriver:
+    """A policy without learning as a `Driver`: the mode action, or sampled actions (from `key` on)."""
+
+    metric_names, gamma = (), 1.0
+
+    def __init__(self, actor: RecurrentNet, policy: TanhGaussian, encode: Callable | None, key: jax.Array | None):
+        self.actor, self.policy, self.encode = actor, policy, encode
+        self.sampled, self.key = key is not None, jax.random.PRNGKey(0) if key is None else key
+        self.sigmas = []
+
+    def _act(self, obs, reset: bool):
+        self.state, action, sigma, self.key = act(self.actor, self.encode, self.policy, self.sampled, self.state,
+                                                  jnp.asarray(obs, jnp.float32), reset, self.key)
+        self.sigmas.append(sigma)
+        return action
+
+    def begin(self, obs):
+        self.state, self.sigmas = self.actor.cell.init_state(), []
+        return self._act(obs, True)
+
+    def step(self, obs, reward, terminated, truncated, obs_start):
+        return (None if terminated or truncated else self._act(obs, False)), None
+
+    def end(self) -> dict:
+        return {"sigma": np.mean(np.asarray(self.sigmas), axis=0).tolist()}
 
 
 def evaluate(
@@ -41,26 +69,14 @@ def evaluate(
 
     A seed of None continues the environment where the last episode ended (LineTracking's next lap).
     """
-    sampled, key = sample_key is not None, jax.random.PRNGKey(0) if sample_key is None else sample_key
-    results = []
-    for seed in seeds:
-        obs, _ = env.reset(seed=None if seed is None else int(seed))
-        state, done, ret, steps, sums, trace, sigmas = actor.cell.init_state(), False, 0.0, 0, {}, [], []
-        reset = True
-        while not done:
-            state, action, sigma, key = act(actor, encode, policy, sampled, state, jnp.asarray(obs, jnp.float32),
-                                            reset, key)
-            reset = False
-            obs, reward, terminated, truncated, info = env.step(np.asarray(action))
-            ret, steps, done = ret + float(reward), steps + 1, terminated or truncated
-            sigmas.append(sigma)
-            for k, v in info.items():
-                if isinstance(v, (int, float, np.floating, np.integer, bool)):
-                    sums[k] = sums.get(k, 0.0) + float(v)
-            if record is not None:
-                trace.append(record(env, info))
-        results.append({"seed": seed, "return": ret, "steps": steps, "info": sums, "trace": trace,
-                        "sigma": np.mean(np.asarray(sigmas), axis=0).tolist()})
+    seeds, results = list(seeds), []
+
+    def done(i, summary, log):
+        results.append({"seed": seeds[i], "return": log.ret, "steps": log.steps, "info": log.info_sums,
+                        "trace": log.trace, "sigma": summary["sigma"]})
+
+    run_episodes(env, PolicyDriver(actor, policy, encode, sample_key), lambda i: None if seeds[i] is None else int(seeds[i]),
+                 episodes=len(seeds), reset_after_last=False, summed_info=None, record=record, on_episode=done)
     return results
 
 

@@ -1,6 +1,6 @@
 """A small, fast fine-tuning study: clone the timid swinger on masked Pendulum-v1, then fine-tune with RTRRL.
 
-Per seed: record `demo_episodes` episodes of `TimidSwinger` (rtrrl/envs/pendulum.py), clone them into a
+Per seed: record `demo_episodes` episodes of `TimidSwinger` (rtrrl/envs/masked_pendulum.py), clone them into a
 recurrent policy by behaviour cloning, fine-tune that policy online for `steps` environment steps
 (rewards × `reward_scale`, so TD errors are of order 1), and score the clone and the fine-tuned policy by
 their mean mode-action return on the fixed reset seeds 0 … `eval_episodes` − 1 (the demonstrations use
@@ -17,10 +17,10 @@ import numpy as np
 
 from rtrrl.agent import Agent, AgentConfig
 from rtrrl.config import FinetuneConfig
-from rtrrl.envs.pendulum import TimidSwinger, demonstrations, masked_pendulum
+from rtrrl.envs.masked_pendulum import TimidSwinger, demonstrations, masked_pendulum
 from rtrrl.model import BCModel
 from rtrrl.train.bc import BCConfig, train_bc
-from rtrrl.train.evaluate import evaluate
+from rtrrl.train.closed_loop import evaluate
 from rtrrl.train.online import run_online
 
 

@@ -17,8 +17,9 @@ from __future__ import annotations
 
 import json
 import time
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Protocol
 
 import equinox as eqx
 import gymnasium as gym
@@ -27,11 +28,11 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm import tqdm
 
-from rtrrl.agent import Agent, AgentConfig, CompiledAgent
+from rtrrl.agent import Agent, AgentConfig
 from rtrrl.checkpoint import save_model
 from rtrrl.flat import Buffers
 from rtrrl.model import BCModel, ModelSpec
-from rtrrl.train.online import run_online
+from rtrrl.train.online import OnlineLearner, run_episodes
 
 
 def _atomic_savez(path: Path, **arrays):
@@ -159,11 +160,36 @@ def frozen_encoder(model: BCModel):
     return lambda obs: model.encode(obs)
 
 
-def finetune(
+class LapAlgorithm(Protocol):
+    """What learns in a lap-by-lap run: `driver(spec, model, seed, buffers)` gives its `Driver`
+    (rtrrl.train.online), fresh or from a checkpoint's buffers, with `buffers` (its state, packed) and
+    `actor` (the fine-tuned actor); `stage` names it in the checkpoint and the progress bar."""
+
+    stage: str
+
+    def driver(self, spec: ModelSpec, model: BCModel, seed: int, buffers: Buffers | None): ...
+
+
+@dataclass(frozen=True)
+class RTRRL:
+    """RTRRL on the pretrained actor, with a fresh critic."""
+
+    config: AgentConfig
+    stage: str = "finetune"
+
+    def driver(self, spec: ModelSpec, model: BCModel, seed: int, buffers: Buffers | None) -> OnlineLearner:
+        agent = Agent(spec.policy, self.config, spec.input_size, spec.cell, spec.hidden,
+                      tuple(sorted(spec.cell_options.items())))
+        state = agent.init(jax.random.PRNGKey(seed), actor=model.actor)
+        compiled = agent.compile(state, encode=frozen_encoder(model))
+        return OnlineLearner(compiled, compiled.pack(state) if buffers is None else buffers)
+
+
+def run_laps(
     env: gym.Env,
     spec: ModelSpec,
     model: BCModel,
-    config: AgentConfig,
+    algorithm: LapAlgorithm,
     folder: Path,
     *,
     laps: int,
@@ -176,21 +202,24 @@ def finetune(
     on_lap: Callable[[dict], None] | None = None,
     progress: bool = True,
 ) -> list[dict]:
-    """Fine-tune `model`'s actor for `laps` laps (resuming from `folder`); returns all lap summaries.
+    """Fine-tune `model`'s actor with `algorithm` for `laps` laps (resuming from `folder`); returns all lap
+    summaries. The first lap starts from `env.reset(seed=seed)` (`track_seed` when set), every later one
+    from `env.reset(seed=track_seed)`.
 
     `step_counter(env)` returns an object with a `total_steps` attribute to restore on resume (the steering
     shift counts steps across laps); `on_lap(summary)` is called after each lap is checkpointed.
     """
-    agent = Agent(spec.policy, config, spec.input_size, spec.cell, spec.hidden, tuple(sorted(spec.cell_options.items())))
-    state = agent.init(jax.random.PRNGKey(seed), actor=model.actor)
-    compiled: CompiledAgent = agent.compile(state, encode=frozen_encoder(model))
-    run = LapRun(folder, laps, env=env, step_counter=step_counter, desc=f"fine-tune {spec.cell}", on_lap=on_lap,
-                 progress=progress, summarise_trace=summarise_trace)
-    buffers = run.buffers if run.buffers is not None else compiled.pack(state)
+    run = LapRun(folder, laps, env=env, step_counter=step_counter, desc=f"{algorithm.stage} {spec.cell}",
+                 on_lap=on_lap, progress=progress, summarise_trace=summarise_trace)
+    driver = algorithm.driver(spec, model, seed, run.buffers)
+    first = seed if track_seed is None else track_seed
     if run.remaining > 0:
-        buffers, _ = run_online(
-            env, compiled, buffers, episodes=run.remaining, seed=seed, reset_seed=track_seed,
-            summed_info=summed_info, record=record,
-            on_episode=lambda index, summary, trace, buffers_now: run.lap_done(summary, trace, buffers_now),
-        )
-    return run.finish(spec, model, compiled.unpack(buffers).actor, {"stage": "finetune", "seed": seed})
+        run_episodes(env, driver, lambda i: first if i == 0 else track_seed, episodes=run.remaining,
+                     summed_info=summed_info, record=record,
+                     on_episode=lambda i, summary, log: run.lap_done(summary, log.trace, driver.buffers))
+    return run.finish(spec, model, driver.actor, {"stage": algorithm.stage, "seed": seed})
+
+
+def rtrrl_finetune(env: gym.Env, spec: ModelSpec, model: BCModel, config: AgentConfig, folder: Path, **laps) -> list[dict]:
+    """RTRRL lap by lap: `run_laps` with `RTRRL(config)`."""
+    return run_laps(env, spec, model, RTRRL(config), folder, **laps)

@@ -29,7 +29,7 @@ from pretrain import add_pretrain_arguments, options_of
 
 from rtrrl.cells import CELLS
 from rtrrl.cli import add_params_arguments, params_from_args
-from rtrrl.config import flatten, params_to_dict
+from rtrrl.config import get_key
 from rtrrl.envs.carracing import EVAL_SEEDS
 from rtrrl.tasks import DEFAULT_TASK, TASKS
 
@@ -43,22 +43,25 @@ def record_demos(folder: Path, episodes: int, frames: int, driver_seed: int) -> 
                 "--seed", str(driver_seed)])
 
 
-RESUMABLE = ("cells", "seeds", "jobs", "out")  # may change between invocations of one study (same frames)
-STUDIED = ("model", "pretrain", "env.penalty_k")  # the params keys a study's runs depend on (env.renderer: not)
+RESUMABLE = ("cells", "seeds", "jobs", "out", "renderer")  # may change between invocations of one study (same frames)
+
+
+def settings(args: argparse.Namespace) -> dict:
+    """The study's arguments as JSON values, a flag's value being its params key's."""
+    values = {k: v for k, v in vars(args).items() if k in OWN_ARGUMENTS}
+    values |= {flag.name.lstrip("-").replace("-", "_"): get_key(args.params, flag.key) for flag in args.flags}
+    return json.loads(json.dumps(values, default=str))
 
 
 def study_settings(args: argparse.Namespace) -> dict:
-    """What every run of a study shares: its arguments (but RESUMABLE), the params keys STUDIED, and the
-    scripted driver's settings."""
+    """What every run of a study shares: its settings (but RESUMABLE) and the scripted driver's settings."""
     from dataclasses import asdict
 
     from rtrrl.envs.drivers import AverageHumanDriver
 
     driver = asdict(AverageHumanDriver(seed=args.driver_seed))
     driver.pop("rng", None)
-    own = {k: v for k, v in vars(args).items() if k in OWN_ARGUMENTS and k not in RESUMABLE}
-    studied = {k: v for k, v in flatten(params_to_dict(args.params)).items() if k.startswith(STUDIED)}
-    return json.loads(json.dumps({**own, **studied, "driver": driver}, default=str))
+    return {k: v for k, v in settings(args).items() if k not in RESUMABLE} | {"driver": json.loads(json.dumps(driver))}
 
 
 def check_resumable(out: Path, settings: dict) -> None:
@@ -211,11 +214,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def parse_args(argv=None) -> argparse.Namespace:
-    """The arguments, with `params`: the paper profile (or --params) with the flags' keys set."""
+    """The arguments, with `params`: the paper profile (or --params) with the flags' keys set, and `flags`."""
     parser = build_parser()
     flags = add_pretrain_arguments(parser) + add_groups(parser, {"CarRacing": ENV_FLAGS["CarRacing"][:1]})
     args = parser.parse_args(argv)
-    args.params = params_from_args(parser, args, flags, TASKS[DEFAULT_TASK])
+    args.params, args.flags = params_from_args(parser, args, flags, TASKS[DEFAULT_TASK]), flags
     return args
 
 
@@ -244,8 +247,7 @@ def main(argv=None):
     runs = [json.loads((args.out / "runs" / f"{c}_{s}.json").read_text()) for c in args.cells for s in args.seeds]
     summary, table = summarise(runs, args.cells)
     wall = time.perf_counter() - started
-    summary["settings"] = {**study_settings(args), **{k: str(v) if isinstance(v, Path) else v
-                                                       for k, v in vars(args).items() if k in RESUMABLE}}
+    summary["settings"] = settings(args)
     summary["wall_seconds_this_invocation"] = wall
     (args.out / "clone_study.json").write_text(json.dumps(summary, indent=1))
     (args.out / "clone_study.md").write_text(table + "\n")

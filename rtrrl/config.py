@@ -282,6 +282,14 @@ def params_to_dict(params: Params) -> dict:
     return dataclasses.asdict(params)
 
 
+def get_key(params: Params, dotted: str):
+    """The value of the dotted key ("finetune.actor_lr") in `params`."""
+    value = params
+    for part in dotted.split("."):
+        value = getattr(value, part)
+    return value
+
+
 def flatten(data: dict, prefix: str = "") -> dict:
     """{"a": {"b": 1}} → {"a.b": 1} (for MLflow params)."""
     out = {}

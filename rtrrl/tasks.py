@@ -78,10 +78,9 @@ class Task:
 
     def setting(self, params: "Params", name: str):
         """The value of the task setting `name` (`keys`) in `params`."""
-        value = params
-        for part in self.keys[name].split("."):
-            value = getattr(value, part)
-        return value
+        from rtrrl.config import get_key  # rtrrl.config imports this module
+
+        return get_key(params, self.keys[name])
 
     def censor_low(self, names) -> tuple[float, ...] | None:
         """Behaviour cloning's censoring bounds (`BCConfig.censor_low`) for the named action dimensions: their

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from common import ENV_FLAGS, add_groups
+from common import PENALTY_K_FLAG, add_groups
 from pretrain import add_pretrain_arguments, options_of
 
 from rtrrl.cells import CELLS
@@ -216,7 +216,7 @@ def build_parser() -> argparse.ArgumentParser:
 def parse_args(argv=None) -> argparse.Namespace:
     """The arguments, with `params`: the paper profile (or --params) with the flags' keys set, and `flags`."""
     parser = build_parser()
-    flags = add_pretrain_arguments(parser) + add_groups(parser, {"CarRacing": ENV_FLAGS["CarRacing"][:1]})
+    flags = add_pretrain_arguments(parser) + add_groups(parser, {"CarRacing": [PENALTY_K_FLAG]})
     args = parser.parse_args(argv)
     args.params, args.flags = params_from_args(parser, args, flags, TASKS[DEFAULT_TASK]), flags
     return args

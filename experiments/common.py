@@ -8,18 +8,17 @@ import argparse
 from rtrrl.cli import Flag, add_flags, add_params_arguments
 from rtrrl.tasks import DEFAULT_TASK, TASKS
 
+RENDERER_FLAG = Flag("--renderer", "env.renderer", "CarRacing renderer: fast (ours: byte-identical frames, ≈ 3× "
+                     "faster steps) or stock (gymnasium's CarRacing-v3)")
+EVENT_FRAME_FLAG = Flag("--event-frame-every", "linetracking.event_frame_every", "log every N-th event frame (0: none)")
+PENALTY_K_FLAG = Flag("--penalty-k", "env.penalty_k", "centreline penalty factor k")
 ENV_FLAGS = {
-    "CarRacing": [
-        Flag("--penalty-k", "env.penalty_k", "centreline penalty factor k"),
-        Flag("--lap-steps", "env.lap_steps", "step limit of one lap (episode)"),
-        Flag("--renderer", "env.renderer", "CarRacing renderer: fast (ours: byte-identical frames, ≈ 3× faster "
-             "steps) or stock (gymnasium's CarRacing-v3)"),
-    ],
+    "CarRacing": [PENALTY_K_FLAG, Flag("--lap-steps", "env.lap_steps", "step limit of one lap (episode)"), RENDERER_FLAG],
     "LineTracking": [
         Flag("--layout", "linetracking.layout", "line layout"),
         Flag("--d-max", "linetracking.d_max", "operator intervention distance (m)"),
         Flag("--max-lap-steps", "linetracking.max_lap_steps", "a lap that takes longer is cut"),
-        Flag("--event-frame-every", "linetracking.event_frame_every", "log every N-th event frame (0: none)"),
+        EVENT_FRAME_FLAG,
     ],
 }
 FINETUNE_FLAGS = [

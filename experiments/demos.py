@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from common import ENV_FLAGS, add_groups, command_parser
+from common import EVENT_FRAME_FLAG, RENDERER_FLAG, add_groups, command_parser
 
 from rtrrl.cli import Flag, params_from_args
 from rtrrl.envs.carracing import DEMO_SEEDS
@@ -29,7 +29,7 @@ DEMO_FLAGS = [
 LINETRACKING_FLAGS = [
     Flag("--styles", "linetracking.styles", "driver styles, cycled"),
     Flag("--layouts", "linetracking.demo_layouts", "layouts, cycled"),
-    ENV_FLAGS["LineTracking"][3],  # --event-frame-every
+    EVENT_FRAME_FLAG,
 ]
 
 
@@ -40,7 +40,7 @@ def parse_args(argv=None):
     parser.add_argument("--out", type=Path, required=True, help="folder for the episodes / sessions")
     parser.add_argument("--driver", choices=["scripted", "human"], default="scripted", help="CarRacing")
     parser.add_argument("--first-track", type=int, default=0, help="CarRacing: index into the demo track seeds")
-    flags = add_groups(parser, {"demonstrations": DEMO_FLAGS, "CarRacing": ENV_FLAGS["CarRacing"][2:],
+    flags = add_groups(parser, {"demonstrations": DEMO_FLAGS, "CarRacing": [RENDERER_FLAG],
                                 "LineTracking": LINETRACKING_FLAGS})
     args = parser.parse_args(argv)
     task = TASKS[args.task]

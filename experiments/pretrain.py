@@ -14,7 +14,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from common import ENV_FLAGS, add_groups, command_parser
+from common import RENDERER_FLAG, add_groups, command_parser
 
 from rtrrl.cells import CELLS
 from rtrrl.cli import Flag, params_from_args
@@ -44,7 +44,7 @@ BC_FLAGS = [
     Flag("--select-from", "pretrain.select_from", "score from this epoch on (1-based) ..."),
     Flag("--select-every", "pretrain.select_every", "... every N epochs, and the last epoch"),
 ]
-SELECT_FLAGS = [ENV_FLAGS["CarRacing"][2]]  # --renderer, of the CarRacing selection tracks
+SELECT_FLAGS = [RENDERER_FLAG]  # of the CarRacing selection tracks
 
 
 def add_options(parser: argparse.ArgumentParser):

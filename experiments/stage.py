@@ -30,10 +30,6 @@ from rtrrl.stages import EVALUATED, run_demos, run_evaluate, run_finetune, run_p
 from rtrrl.tasks import DEFAULT_TASK, TASKS, Task
 from rtrrl.tracking import child_run
 
-#: The per-episode numbers of an evaluation logged to MLflow (those the task's rows have).
-EPISODE_METRICS = ("return", "return_standard", "off_road_fraction", "interventions", "mean_distance")
-
-
 def group_of(params_file: Path) -> str:
     return hashlib.sha256(params_file.read_bytes()).hexdigest()[:12]
 
@@ -66,7 +62,7 @@ def run_stage(stage: str, task: Task, cell: str | None, seed: int | None, model:
             summary = run_evaluate(p, task, cell, seed, model=model, log=log,
                                    trajectories=out.run(f"eval_{model}", cell, seed, ".npz"))
             for i, row in enumerate(summary["episodes"]):
-                run.log_metrics({k: float(row[k]) for k in EPISODE_METRICS if k in row}, step=i)
+                run.log_metrics({k: float(row[k]) for k in task.eval_metrics}, step=i)
             run.log_metrics({k: float(v) for k, v in summary.items() if k.startswith(("median", "total", "interventions"))})
             if log is not None:
                 run.log_artifact(log, "mcap")

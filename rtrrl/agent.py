@@ -1,4 +1,5 @@
-"""The RTRRL agent (docs/design.md § The agent step): separate recurrent actor and critic, TD(λ), one update per env step.
+"""The RTRRL agent (docs/design.md § The agent step): separate recurrent actor and critic, TD(λ), one update
+per env step.
 
 Per transition (o_t, a_t, r_t, o_{t+1}), with all forward passes at the current parameters:
 
@@ -17,10 +18,10 @@ both networks at x_start (states can overflow while the parameters stay finite);
 in a row the parameters return to the last good snapshot (taken at every clean episode end) and all
 states and traces reset.
 
-`Agent.step` runs in three phases (docs/design.md § The agent step): `td_update` proposes the new parameters,
-optimiser states and traces; the guard (`rtrrl.guard.FiniteGuard`) keeps or rejects them; `continue_or_restart`
-advances both networks. `Agent` is static configuration; `AgentState` is one PyTree; `Agent.compile` gives the per-step functions
-over flat buffers (two arrays in, two out) that the fine-tuning loop calls.
+`Agent.step` runs in three phases: `td_update` proposes the new parameters, optimiser states and traces
+(`Proposal`); the guard (`rtrrl.guard.FiniteGuard`) keeps or rejects them; `continue_or_restart` advances
+both networks. `Agent` is static configuration; `AgentState` is one PyTree; `Agent.compile` gives the
+per-step functions over flat buffers (two arrays in, two out) that the fine-tuning loop calls.
 """
 
 from __future__ import annotations

@@ -64,6 +64,7 @@ class Task:
     summarise_trace: Callable  # (T, columns) rows of `record` -> {name: float} per lap
     episode_row: Callable  # evaluation result -> the task's columns of its row
     eval_totals: Callable  # rows -> the task's totals over the evaluation episodes
+    eval_metrics: tuple[str, ...]  # the per-episode numbers of an evaluation that go to MLflow
     lap_note: Callable  # lap summary -> its task-specific words on the command line
     keys: dict[str, str]  # task setting -> dotted params key (see rtrrl.cli)
     stages: tuple[str, ...]
@@ -130,6 +131,7 @@ CARRACING = Task(
     summarise_trace=carracing.trace_summary,
     episode_row=_carracing_episode_row,
     eval_totals=_carracing_totals,
+    eval_metrics=("return", "return_standard", "off_road_fraction"),
     lap_note=lambda lap: f" (standard {lap.get('reward_standard', 0):.1f})",
     keys={"cells": "cells", "laps": "finetune.laps", "shift_laps": "shift.laps", "shift_delta": "shift.delta",
           "shift_after": "shift.after_steps", "episodes": "demos.episodes", "frames": "demos.frames"},
@@ -186,6 +188,7 @@ LINETRACKING = Task(
     summarise_trace=line_tracking.trace_summary,
     episode_row=_linetracking_episode_row,
     eval_totals=lambda rows: {"interventions": int(sum(r["interventions"] for r in rows))},
+    eval_metrics=("return", "interventions", "mean_distance"),
     lap_note=lambda lap: f", {lap.get('intervention', 0):.0f} interventions",
     keys={"cells": "linetracking.cells", "laps": "linetracking.laps", "shift_laps": "linetracking.shift_laps", "shift_delta": "linetracking.shift_rad",
           "shift_after": "linetracking.shift_after_steps", "episodes": "linetracking.sessions",

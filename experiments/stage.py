@@ -50,7 +50,7 @@ def run_stage(stage: str, task: Task, cell: str | None, seed: int | None, model:
     if stage == "demos":
         with child_run(f"{task.run_prefix}demos", group, "demos", flat, {"task": task.name}) as run:
             rows = run_demos(p, task)["episodes"]
-            log_rows(run, rows, ("return", "laps", "interventions", "frames"), "episode")
+            log_rows(run, rows, task.demo_metrics, "episode")
     elif stage == "pretrain":
         with child_run(f"{task.run_prefix}pretrain", group, name, flat, tags) as run:
             result = run_pretrain(p, task, cell, seed, history=out.metrics("pretrain", cell, seed))

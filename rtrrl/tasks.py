@@ -55,6 +55,7 @@ class Task:
     load_demos: Callable[[Path], list[tuple[np.ndarray, np.ndarray]]]
     record_demos: Callable  # (params, out, **options) -> [summary row per episode]
     demo_options: tuple[str, ...]  # the options `record_demos` takes
+    demo_metrics: tuple[str, ...]  # the numbers of a demonstration's summary row that go to MLflow
     make_env: Callable  # (params, *, shift=(δ_s, N_s) or None, sun=False, log=None, run=None) -> env
     selection: Callable  # (params, tracks, laps) -> (env, seeds): pretraining's closed-loop model selection
     eval_seeds: Callable  # (params, seed) -> the reset seed of each evaluation episode (None: go on)
@@ -122,6 +123,7 @@ CARRACING = Task(
     record_demos=lambda p, out, **options: recording.record_carracing(out, p.demos.episodes, p.demos.frames,
                                                                    p.demos.driver_seed, p.env.renderer, **options),
     demo_options=("human", "first_track"),
+    demo_metrics=("return", "frames"),
     make_env=_carracing_env,
     selection=lambda p, tracks, laps: (carracing.make_carracing(renderer=p.env.renderer), list(tracks)),
     eval_seeds=lambda p, seed: list(p.env.eval_tracks),
@@ -178,6 +180,7 @@ LINETRACKING = Task(
     mmdvs.load_dataset,
     record_demos=_linetracking_demos,
     demo_options=(),
+    demo_metrics=("return", "laps", "interventions"),
     make_env=_linetracking_env,
     selection=lambda p, tracks, laps: (line_tracking.make_linetracking(LineTrackingConfig(layout=SELECT_LAYOUT)),
                                        _laps_from_start(0, laps)),

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rtrrl.train.pendulum import PendulumStudy, clone_and_fine_tune, study_agent_config
+from rtrrl.train.pendulum_study import PendulumStudy, clone_and_fine_tune, study_agent_config
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
 
@@ -29,8 +29,8 @@ def test_rtrrl_improves_a_cloned_timid_swinger():
 
 
 def test_study_command_defaults_are_the_recipe():
-    from common import agent_config
     from pendulum import parse_args
 
-    assert agent_config(parse_args([])) == study_agent_config(40_000)
-    assert agent_config(parse_args(["--steps", "30000"])) == study_agent_config(30_000)
+    assert parse_args([]).config == study_agent_config(40_000)
+    assert parse_args(["--steps", "30000"]).config == study_agent_config(30_000)
+    assert parse_args(["--delay-steps", "5000"]).config == study_agent_config(40_000, delay_steps=5000)

@@ -1,4 +1,4 @@
-"""CarRacing-v3 for the paper's simulation experiment (SPEC §3.1).
+"""CarRacing-v3 for the paper's simulation experiment (docs/design.md § Tasks).
 
 * `CentrelinePenalty`: r' = r − k · min_i ‖p_car − c_i‖ with c_i the track keypoints (x, y) of
   `env.unwrapped.track`; `info` keeps the standard reward, the modified reward and the distance.
@@ -77,13 +77,6 @@ class ScaleObservation(gym.ObservationWrapper):
 
 
 RENDERERS = ("fast", "stock")  # rtrrl.envs.fast_carracing (the same frames, ≈ 3× faster steps) or gymnasium's own
-
-
-def add_renderer_argument(parser):
-    """--renderer, for every command that makes a CarRacing."""
-    parser.add_argument("--renderer", choices=RENDERERS, default="fast",
-                        help="CarRacing renderer: 'fast' (ours: byte-identical frames, ≈ 3× faster steps) or "
-                             "'stock' (gymnasium's CarRacing-v3)")
 
 
 def make_carracing(

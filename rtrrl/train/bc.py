@@ -1,4 +1,4 @@
-"""Behaviour cloning of a recurrent tanh-Gaussian policy from demonstrations (SPEC §2.4).
+"""Behaviour cloning of a recurrent tanh-Gaussian policy from demonstrations (docs/design.md § Pretraining).
 
     L = −(1/T) Σ_t log π(a_t | x_{≤t})  +  η_rec (1/T) Σ_t ‖o_t − ô_t‖²      (the second term with an autoencoder)
 
@@ -17,7 +17,7 @@ CarRacing the car is drawn into the frame, so the road moves with the car and th
 still fits the picture.
 
 Model selection (`keep_best`): the epoch with the best score, e.g. the closed-loop return on validation
-tracks (`rtrrl.train.evaluate.closed_loop_score`). Measured on CarRacing: the clones' closed-loop return
+tracks (`rtrrl.train.closed_loop.closed_loop_score`). Measured on CarRacing: the clones' closed-loop return
 swings by hundreds from one epoch to the next while the validation NLL only rises.
 
 Demonstrated actions map to the pre-squash u = atanh(a / m) (the policy's symmetric box, m = max |a|),
@@ -40,7 +40,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from rtrrl.networks import RecurrentNet
+from rtrrl.model import BCModel
 from rtrrl.policy import TanhGaussian
 
 
@@ -75,28 +75,6 @@ class BCConfig:
             raise ValueError("select_from and select_every must be ≥ 1")
         if not 0.0 <= self.val_fraction < 1.0:
             raise ValueError(f"val_fraction must be in [0, 1), got {self.val_fraction}")
-
-
-class BCModel(eqx.Module):
-    """Optional encoder (o → x) and decoder around the recurrent actor.
-
-    A decoder provides `reconstruction_error(o, x)` (e.g. `rtrrl.autoencoder.PooledDecoder`). Integer
-    observations are scaled by `int_scale` (1/255 for 8-bit camera frames, 1 for binary event frames).
-    """
-
-    actor: RecurrentNet
-    encoder: eqx.Module | None = None
-    decoder: eqx.Module | None = None
-    int_scale: float = eqx.field(static=True, default=1.0 / 255.0)
-
-    def prepare(self, obs: jax.Array) -> jax.Array:
-        """Observation → float32 model input (integers scaled by `int_scale`, floats unchanged)."""
-        obs = jnp.asarray(obs)
-        return obs.astype(jnp.float32) * self.int_scale if jnp.issubdtype(obs.dtype, jnp.integer) else obs
-
-    def encode(self, obs: jax.Array) -> jax.Array:
-        obs = self.prepare(obs)
-        return obs if self.encoder is None else self.encoder(obs)
 
 
 def actions_to_u(policy: TanhGaussian, actions: np.ndarray, margin: float) -> np.ndarray:

@@ -113,14 +113,16 @@ def drive(env: gym.Env, driver, track: int, frames: int = 1000) -> dict:
 def main(argv=None):
     import argparse
 
-    from rtrrl.envs.carracing import add_renderer_argument, make_carracing
+    from rtrrl.config import Params
+    from rtrrl.envs.carracing import RENDERERS, make_carracing
 
     parser = argparse.ArgumentParser(description="Drive the scripted average human on CarRacing tracks and print "
                                      "its returns (how good the demonstrations are).")
     parser.add_argument("--tracks", type=int, nargs="+", default=[0, 1, 2, 3, 4, 10001, 10002, 10003])
     parser.add_argument("--seed", type=int, default=0, help="driver seed (noise)")
-    parser.add_argument("--penalty-k", type=float, default=0.1)
-    add_renderer_argument(parser)
+    env = Params().env
+    parser.add_argument("--penalty-k", type=float, default=env.penalty_k, help="centreline penalty k (env.penalty_k)")
+    parser.add_argument("--renderer", choices=RENDERERS, default=env.renderer, help="env.renderer")
     args = parser.parse_args(argv)
     env = make_carracing(args.penalty_k, renderer=args.renderer)
     rows = [drive(env, AverageHumanDriver(seed=args.seed), track) for track in args.tracks]

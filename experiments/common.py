@@ -13,7 +13,9 @@ RENDERER_FLAG = Flag("--renderer", "env.renderer", "CarRacing renderer: fast (ou
 EVENT_FRAME_FLAG = Flag("--event-frame-every", "linetracking.event_frame_every", "log every N-th event frame (0: none)")
 PENALTY_K_FLAG = Flag("--penalty-k", "env.penalty_k", "centreline penalty factor k")
 ENV_FLAGS = {
-    "CarRacing": [PENALTY_K_FLAG, Flag("--lap-steps", "env.lap_steps", "step limit of one lap (episode)"), RENDERER_FLAG],
+    "CarRacing": [PENALTY_K_FLAG, Flag("--lap-steps", "env.lap_steps", "step limit of one lap (episode)"), RENDERER_FLAG,
+                  Flag("--tile-shaping", "env.tile_shaping", "learners add potential-based shaping of the tile reward "
+                       "(returns and logs stay the environment's)")],
     "LineTracking": [
         Flag("--layout", "linetracking.layout", "line layout"),
         Flag("--d-max", "linetracking.d_max", "operator intervention distance (m)"),
@@ -43,6 +45,8 @@ FINETUNE_FLAGS = [
     Flag("--actor-bound", "finetune.actor_bound", "κ: overshooting-bounded SGD for the actor, step "
          "α/max(α·κ·max(|δ|,1)·‖e‖₁, 1) (stream AC(λ)); unset: off"),
     Flag("--critic-bound", "finetune.critic_bound", "κ of the critic's overshooting-bounded SGD; unset: off"),
+    Flag("--sigma-max", "finetune.sigma_max", "σ cap of the behaviour policy while fine-tuning (RTRRL and PPO); "
+         "unset: the model's"),
 ]
 PPO_FLAGS = [
     Flag("--clip", "ppo.clip", "ε of the clipped probability ratio"),

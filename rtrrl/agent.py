@@ -67,6 +67,7 @@ class AgentConfig:
     natural_score: bool = False  # scale ∇_z log π by σ² per action dimension (see `actor_gradients`)
     actor_bound: float | None = None  # κ: overshooting-bounded SGD steps (`rtrrl.optim.UpdateRule.bound`)
     critic_bound: float | None = None
+    sigma_max: float | None = None  # the behaviour policy's σ cap while fine-tuning (None: the model's σ_max)
     max_skips: int = 10
 
     def __post_init__(self):
@@ -79,6 +80,8 @@ class AgentConfig:
         if self.feedback not in ("random", "readout"):
             raise ValueError(f"feedback must be 'random' or 'readout', got {self.feedback!r}")
         FiniteGuard(self.max_skips)  # raises for max_skips < 1
+        if self.sigma_max is not None and not self.sigma_max > 0.0:
+            raise ValueError(f"sigma_max must be > 0, got {self.sigma_max}")
 
 
 class Recurrent(NamedTuple):
@@ -174,7 +177,10 @@ def _axpy(a, x, y):
 
 @dataclass(frozen=True, eq=False)
 class Agent:
-    """Static description of an RTRRL agent. Build with `Agent.create`."""
+    """Static description of an RTRRL agent. Build with `Agent.create`.
+
+    `policy` is the behaviour policy: the model's, with σ capped at `config.sigma_max` when that is set.
+    """
 
     policy: TanhGaussian
     config: AgentConfig
@@ -182,6 +188,9 @@ class Agent:
     cell: str
     hidden_size: int
     cell_options: tuple = ()
+
+    def __post_init__(self):
+        object.__setattr__(self, "policy", self.policy.capped(self.config.sigma_max))
 
     @classmethod
     def create(cls, obs_size, low, high, *, cell="lru", hidden_size=64, config=None, **cell_options):

@@ -21,6 +21,7 @@ import yaml
 from rtrrl.agent import AgentConfig
 from rtrrl.cells import CELLS
 from rtrrl.optim import Schedule
+from rtrrl.policy import TanhGaussian
 from rtrrl.tasks import TASKS
 
 
@@ -72,6 +73,7 @@ class EnvConfig:
     eval_tracks: list[int] = field(default_factory=lambda: [10001, 10002, 10003])
     finetune_track: int = 20000
     renderer: Literal["fast", "stock"] = "fast"  # rtrrl's byte-identical, faster CarRacing, or gymnasium's
+    tile_shaping: bool = False  # learners get potential-based shaping of the tile reward (rtrrl.envs.carracing.TileShaping)
 
 
 #: The library's RTRRL defaults (the paper's fine-tuning table), the defaults of `finetune`.
@@ -98,6 +100,7 @@ class FinetuneConfig:
     natural_score: bool = _RTRRL.natural_score  # the actor's score ∂log π/∂z scaled by σ² (the Gaussian's natural gradient)
     actor_bound: float | None = _RTRRL.actor_bound  # κ: overshooting-bounded SGD steps α/max(α·κ·max(|δ|,1)·‖e‖₁, 1); None: off
     critic_bound: float | None = _RTRRL.critic_bound
+    sigma_max: float | None = num(_RTRRL.sigma_max, gt=TanhGaussian.sigma_min)  # σ cap of the behaviour policy; null: the model's
 
     def agent_config(self) -> AgentConfig:
         return AgentConfig(
@@ -107,6 +110,7 @@ class FinetuneConfig:
             critic_lr=Schedule(self.critic_lr), entropy=self.entropy, penalty=self.penalty, adam=self.adam,
             critic_adam=self.critic_adam, clip_norm=self.clip_norm, feedback=self.feedback,
             natural_score=self.natural_score, actor_bound=self.actor_bound, critic_bound=self.critic_bound,
+            sigma_max=self.sigma_max,
         )
 
 

@@ -16,6 +16,7 @@ paper's α_A = 1e-6 moved a cloned CarRacing policy by O(1) per step.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Sequence
@@ -54,6 +55,10 @@ class TanhGaussian:
     def for_box(cls, low: Sequence[float], high: Sequence[float], **options) -> "TanhGaussian":
         """The policy for an environment whose action box is [low, high]."""
         return cls(action_scale(low, high), **options)
+
+    def capped(self, sigma_max: float | None) -> "TanhGaussian":
+        """The same family with σ ≤ `sigma_max` (None: unchanged): fine-tuning's behaviour policy."""
+        return self if sigma_max is None else dataclasses.replace(self, sigma_max=sigma_max)
 
     @property
     def action_size(self) -> int:

@@ -228,3 +228,20 @@ def test_the_overshooting_bound_lets_td_learn_at_a_rate_that_makes_plain_sgd_div
 def test_the_bound_is_for_sgd_only():
     with pytest.raises(ValueError, match="SGD only"):
         make(AgentConfig(adam=True, actor_bound=2.0))[0].rule_actor
+
+
+def test_sigma_max_caps_the_behaviour_policy_that_samples_and_learns():
+    """With `sigma_max` the agent samples, scores and reports σ ≤ the cap; without it the head's σ is larger."""
+    free, s_free = make(AgentConfig())
+    capped, s_cap = make(AgentConfig(sigma_max=0.1))
+    z = s_free.actor_rec.z.at[2:].set(3.0)  # softplus(3) + σ_min ≈ 3.1, above σ_max = 2 and the cap
+    assert np.all(np.asarray(free.policy.split(z)[1]) == pytest.approx(2.0))
+    assert np.all(np.asarray(capped.policy.split(z)[1]) == pytest.approx(0.1))
+    s_cap = s_cap._replace(actor_rec=s_cap.actor_rec._replace(z=z))
+    draws = np.stack([np.asarray(capped.policy.sample(jax.random.PRNGKey(i), z)) for i in range(200)])
+    assert draws.std(axis=0) == pytest.approx([0.1, 0.1], rel=0.2)
+    _, _, m = capped.step(s_cap, jnp.ones(3), 0.0, F, F, jnp.ones(3))
+    named = dict(zip(capped.metric_names, np.asarray(m)))
+    assert max(named["sigma_0"], named["sigma_1"]) <= 0.1 + 1e-6
+    with pytest.raises(ValueError, match="sigma_max"):
+        AgentConfig(sigma_max=0.0)

@@ -1,5 +1,6 @@
 """CarRacing wrappers on the real environment, demo files, checkpoints, and the pipeline end to end."""
 
+import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -249,3 +250,59 @@ def test_the_scripted_driver_stays_on_the_road_and_its_command_prints_the_return
     assert row["speed"] > 30.0 and row["return_standard"] > 200.0  # ≈ 90 tiles in 6 s
     main(["--tracks", "1"])
     assert "| 1 |" in capsys.readouterr().out
+
+
+def test_tile_shaping_is_potential_based_and_takes_the_tile_spikes_out_of_the_learners_reward():
+    """Σ γ^t F_t telescopes to γ^T Φ(s_T) − Φ(s_0) (so the optimal policies stay), the returned reward is the
+    environment's, and for the scripted driver the learner's reward r + F varies ≥ 3× less per step than r."""
+    from rtrrl.envs.carracing import TileShaping
+    from rtrrl.envs.drivers import AverageHumanDriver
+
+    gamma = 0.99
+    env, plain = TileShaping(make_carracing(0.1), gamma), make_carracing(0.1)
+    driver, twin = AverageHumanDriver(seed=0), AverageHumanDriver(seed=0)
+    _, info = env.reset(seed=20000)
+    plain.reset(seed=20000)
+    driver.reset(env), twin.reset(plain)
+    phi0, rewards, shaping = env.potential, [], []
+    for _ in range(400):
+        _, reward, terminated, truncated, info = env.step(driver(env))
+        _, reward_plain, *_ = plain.step(twin(plain))
+        assert reward == reward_plain
+        rewards.append(reward), shaping.append(info["reward_shaping"])
+    discounts = gamma ** np.arange(len(shaping))
+    assert np.sum(discounts * shaping) == pytest.approx(gamma ** len(shaping) * env.potential - phi0, abs=1e-6)
+    rewards, learner = np.asarray(rewards), np.asarray(rewards) + np.asarray(shaping)
+    assert learner.std() * 3 < rewards.std()
+
+
+def test_with_tile_shaping_the_learner_gets_the_shaped_reward_and_the_lap_log_the_environments():
+    """run_episodes hands r + F to the driver and sums r into the episode's return (params env.tile_shaping)."""
+    from rtrrl.config import Params
+    from rtrrl.train.online import run_episodes
+
+    class Recorder:
+        metric_names, gamma = (), 0.99
+
+        def __init__(self):
+            self.rewards = []
+
+        def begin(self, obs):
+            return np.array([0.0, 0.3, 0.0])
+
+        def step(self, obs, reward, terminated, truncated, obs_start):
+            self.rewards.append(reward)
+            return np.array([0.0, 0.3, 0.0]), None
+
+        def end(self):
+            return {}
+
+    p = Params()
+    shaped = dataclasses.replace(p, env=dataclasses.replace(p.env, tile_shaping=True, lap_steps=120))
+    env = TASKS["carracing"].make_env(shaped)
+    recorder = Recorder()
+    (lap,) = run_episodes(env, recorder, lambda i: 20000, episodes=1, summed_info=("reward_shaping",))
+    env.close()
+    assert len(recorder.rewards) == 120
+    assert sum(recorder.rewards) == pytest.approx(lap["return"] + lap["reward_shaping"], rel=1e-6)
+    assert abs(lap["reward_shaping"]) > 1.0  # the shaping did act

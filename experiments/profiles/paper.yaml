@@ -28,6 +28,7 @@ env:
   eval_tracks: [10001, 10002, 10003]
   finetune_track: 20000
   renderer: fast     # CarRacing: fast (rtrrl.envs.fast_carracing, byte-identical frames, ~3x faster steps) or stock (gymnasium)
+  tile_shaping: false  # CarRacing learners (RTRRL, PPO) add potential-based shaping of the tile reward; returns stay the env's
 finetune:         # the paper's RTRRL table
   laps: 10
   gamma: 0.99
@@ -47,6 +48,7 @@ finetune:         # the paper's RTRRL table
   natural_score: false  # actor score scaled by sigma^2 per action dimension (natural gradient for mu)
   actor_bound: null     # kappa: overshooting-bounded SGD steps alpha/max(alpha*kappa*max(|delta|,1)*|e|_1, 1) (stream AC); null: off
   critic_bound: null
+  sigma_max: null     # sigma cap of the behaviour policy while fine-tuning (RTRRL and PPO); null: the model's
 ppo:              # the PPO baseline on the same checkpoints, laps and evaluation; gamma, lam (GAE), learning
   clip: 0.2       # rates, entropy and penalty are finetune's ("the same hyperparameters")
   epochs: 4       # passes over each lap's rollout

@@ -4,6 +4,8 @@
   `env.unwrapped.track`; `info` keeps the standard reward, the modified reward and the distance.
 * `SteeringShift`: adds δ_s to the steering command once N_s environment steps have passed (counted over
   all episodes), clipped to [−1, 1].
+* `TileShaping` (optional, params `env.tile_shaping`): potential-based shaping of the tile reward for the
+  learners, in `info["reward_shaping"]`; the reward itself stays the environment's.
 * `ScaleObservation`: uint8 frames → float32 in [0, 1].
 * `ClipToBox` (rtrrl/envs/wrappers.py): the policy's symmetric box [−1, 1]³ onto the environment's
   [−1, 1]×[0, 1]×[0, 1]. CarRacing itself clips gas to [0, 1] and ignores brake ≤ 0, so the clip changes
@@ -67,6 +69,58 @@ class CentrelinePenalty(gym.Wrapper):
         return obs, modified, terminated, truncated, info
 
 
+class TileShaping(gym.Wrapper):
+    """Potential-based shaping of the tile reward, for learners only (Ng, Harada & Russell 1999).
+
+    CarRacing pays c = 1000/N for each new tile: a spike every ≈ 3 steps that dominates the per-step reward's
+    variance (std ≈ 1.7 per step for the scripted driver on track 20000, against ≈ 0.45 for the rest). With the
+    potential Φ(s) = c·(a(s) − n(s)), a the car's progress along the centreline in keypoint segments (unwrapped,
+    at most 2 segments per step) and n the tiles visited, the shaping term F = γΦ(s') − Φ(s) (Φ = 0 at
+    termination) turns each spike into c·Δa per step: the learner's reward r + F has the same optimal policies.
+    The reward this wrapper returns is the environment's, unchanged (returns, logs and evaluation stay
+    comparable); F is in info["reward_shaping"], which the learners add (rtrrl.train.online.run_episodes);
+    `potential` is Φ of the current state.
+    """
+
+    def __init__(self, env: gym.Env, gamma: float):
+        super().__init__(env)
+        if not 0.0 <= gamma <= 1.0:
+            raise ValueError(f"shaping γ must be in [0, 1], got {gamma}")
+        self.gamma = gamma
+
+    def _progress(self) -> float:
+        pos, kp = car_position(self.env), self._keypoints
+        n = len(kp)
+        i = int(np.argmin(np.linalg.norm(kp - pos, axis=1)))
+        p, q = kp[i], kp[(i + 1) % n]
+        t = float(np.dot(pos - p, q - p) / np.dot(q - p, q - p))
+        if t < 0.0:  # behind keypoint i: on the segment that ends there
+            o = kp[(i - 1) % n]
+            t = float(np.dot(pos - o, p - o) / np.dot(p - o, p - o)) - 1.0
+        a = i + float(np.clip(t, -1.0, 1.0))
+        if self._progress_now is None:
+            return a
+        step = a - self._progress_now
+        return self._progress_now + float(np.clip(step - n * np.round(step / n), -2.0, 2.0))
+
+    def _potential(self) -> float:
+        self._progress_now = self._progress()
+        return self._tile_reward * (self._progress_now - self.env.unwrapped.tile_visited_count)
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        self._keypoints = track_keypoints(self.env)
+        self._tile_reward, self._progress_now = 1000.0 / len(self._keypoints), None  # c = 1000/N
+        self.potential = self._potential()
+        return obs, {**info, "reward_shaping": 0.0}
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        phi = 0.0 if terminated else self._potential()
+        shaping, self.potential = self.gamma * phi - self.potential, phi
+        return obs, reward, terminated, truncated, {**info, "reward_shaping": shaping}
+
+
 class ScaleObservation(gym.ObservationWrapper):
     def __init__(self, env: gym.Env):
         super().__init__(env)
@@ -88,6 +142,7 @@ def make_carracing(
     render_mode: str | None = None,
     max_episode_steps: int = 1000,
     renderer: str = "fast",
+    tile_shaping_gamma: float | None = None,
 ) -> gym.Env:
     if renderer not in RENDERERS:
         raise ValueError(f"renderer must be 'fast' (rtrrl.envs.fast_carracing) or 'stock', got {renderer!r}")
@@ -97,6 +152,8 @@ def make_carracing(
         env_id = "CarRacing-v3"
     env = gym.make(env_id, render_mode=render_mode, max_episode_steps=max_episode_steps)
     env = CentrelinePenalty(ClipToBox(env), penalty_k)
+    if tile_shaping_gamma is not None:
+        env = TileShaping(env, tile_shaping_gamma)
     if shift_delta != 0.0:
         env = SteeringShift(env, shift_delta, shift_after_steps)
     return ScaleObservation(env) if scale else env

@@ -129,7 +129,8 @@ def run_episodes(
         last = episodes is not None and len(logs) + 1 == episodes
         obs_start = env.reset(seed=reset_seed(len(logs) + 1))[0] if done and (reset_after_last or not last) else None
         t1 = time.perf_counter()
-        action, metrics = driver.step(obs, float(reward), terminated, truncated, obs_start)
+        learned = float(reward) + info.get("reward_shaping", 0.0)  # the learner's reward; the log keeps the env's
+        action, metrics = driver.step(obs, learned, terminated, truncated, obs_start)
         current.agent_seconds += time.perf_counter() - t1
         current.env_seconds += t1 - t0
         current.add(float(reward), info, summed_info, metrics)

@@ -53,6 +53,7 @@ class PPOConfig(PPOParams):
     critic_lr: float = _RTRRL.critic_lr.lr
     entropy: float = _RTRRL.entropy  # η_H
     penalty: float = _RTRRL.penalty  # β of the parameter-change penalty on the actor
+    sigma_max: float | None = _RTRRL.sigma_max  # σ cap of the behaviour policy (None: the model's)
 
     def __post_init__(self):
         if not (0.0 <= self.gamma <= 1.0 and 0.0 <= self.lam <= 1.0):
@@ -67,7 +68,7 @@ class PPOConfig(PPOParams):
         """The pipeline's PPO: params' `ppo` section with `finetune`'s shared values."""
         f = finetune
         return cls(**asdict(ppo), gamma=f.gamma, lam=f.lam, actor_lr=f.actor_lr, critic_lr=f.critic_lr,
-                   entropy=f.entropy, penalty=f.penalty)
+                   entropy=f.entropy, penalty=f.penalty, sigma_max=f.sigma_max)
 
 
 class PPOState(eqx.Module):
@@ -293,7 +294,7 @@ class PPOLaps:
     stage: str = "ppo"
 
     def driver(self, spec, model, seed: int, buffers) -> PPOLearner:
-        ppo = PPO(spec.policy, self.config, frozen_encoder(model))
+        ppo = PPO(spec.policy.capped(self.config.sigma_max), self.config, frozen_encoder(model))
         k_critic, k_run = jax.random.split(jax.random.PRNGKey(seed))
         critic = build_network(spec.cell, spec.input_size, spec.hidden, 1, k_critic, spec.cell_options)
         state = ppo.init(k_run, model.actor, critic)

@@ -121,17 +121,49 @@ def figure_eval(t: Section, out: Path):
     return before, after
 
 
-def figure_finetune(t: Section, out: Path, stage: str, title: str, key: str = "return", ylabel="cumulative reward per lap"):
-    fig, ax = plt.subplots(figsize=(5, 3.5))
+def plot_per_lap(ax, t: Section, stage: str, key: str) -> bool:
+    """Per cell, the median over seeds of lap summary `key` with a ±std band; whether any lap had it."""
+    drawn = False
     for cell in t.cells:
-        curves = [np.array([lap.get(key, 0.0) for lap in t.laps(stage, cell, s)]) for s in t.seeds]
-        curves = [c for c in curves if len(c)]
+        curves = [np.array([lap.get(key, np.nan) for lap in t.laps(stage, cell, s)]) for s in t.seeds]
+        curves = [c for c in curves if len(c) and not np.all(np.isnan(c))]
         if curves:
             band_plot(ax, curves, cell)
+            drawn = True
+    return drawn
+
+
+def figure_finetune(t: Section, out: Path, stage: str, title: str, key: str = "return", ylabel="cumulative reward per lap"):
+    fig, ax = plt.subplots(figsize=(5, 3.5))
+    plot_per_lap(ax, t, stage, key)
     ax.set(xlabel="lap", ylabel=ylabel, title=title)
     ax.legend()
     fig.tight_layout()
     fig.savefig(out / f"{stage}_{'laps' if key == 'return' else key}.png", dpi=120)
+    plt.close(fig)
+
+
+#: Per-lap diagnostics of a fine-tuning run (laps.jsonl keys) and their panel titles.
+DIAGNOSTICS = (("mean_abs_td_error", "mean |δ|"), ("mean_value", "critic: mean v̂"),
+               ("discounted_return", "discounted return G (lap start)"), ("mean_speed", "speed"),
+               ("off_road_fraction", "fraction of steps off the road"), ("mean_param_distance", "‖θ_A − θ_pre‖"),
+               ("mean_skipped", "skipped updates (fraction)"))
+
+
+def figure_diagnostics(t: Section, out: Path, stage: str = "finetune"):
+    """What the learner sees and does per lap: TD error, critic vs return, speed, off-road, distance from the
+    clone, skipped updates and σ per action dimension (medians over seeds, ±std)."""
+    panels = DIAGNOSTICS + tuple((f"mean_sigma_{i}", f"σ {name}") for i, name in enumerate(t.task.action_names))
+    fig, axes = plt.subplots(2, (len(panels) + 1) // 2, figsize=(3.2 * ((len(panels) + 1) // 2), 5.6))
+    for ax, (key, title) in zip(axes.flat, panels):
+        if not plot_per_lap(ax, t, stage, key):
+            ax.text(0.5, 0.5, "not logged", ha="center", va="center", transform=ax.transAxes)
+        ax.set(xlabel="lap", title=title)
+    for ax in axes.flat[len(panels):]:
+        ax.axis("off")
+    axes.flat[0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out / f"{stage}_diagnostics.png", dpi=110)
     plt.close(fig)
 
 
@@ -266,7 +298,10 @@ def markdown(p, group: str, sections: list[dict]) -> str:
     ]
     _pretraining_and_evaluation(cr, lines)
     lines += ["", "![evaluation](carracing/eval_boxplot.png)", "", "### Fine-tuning", "",
-              "![laps](carracing/finetune_laps.png)", "", "![trajectories](carracing/finetune_trajectories.png)", "",
+              "![laps](carracing/finetune_laps.png)", "",
+              "Per-lap diagnostics (laps.jsonl; the same keys are in each run's MLflow metrics):", "",
+              "![diagnostics](carracing/finetune_diagnostics.png)", "",
+              "![trajectories](carracing/finetune_trajectories.png)", "",
               "### Distribution shift (steering offset)", "",
               f"δ_s = {p.shift.delta} after N_s = {p.shift.after_steps} steps. Initial: last un-shifted lap; first after "
               "shift: first fully shifted lap; best: the best fully shifted lap; medians over seeds.", ""]
@@ -297,6 +332,7 @@ def markdown(p, group: str, sections: list[dict]) -> str:
         lines.append(f"| {cell} | {np.mean(b):.2f} | {np.mean(a):.2f} |")
     lines += ["", "![evaluation](linetracking/eval_boxplot.png)", "", "### Fine-tuning", "",
               "![laps](linetracking/finetune_laps.png)", "", "![interventions](linetracking/finetune_intervention.png)", "",
+              "![diagnostics](linetracking/finetune_diagnostics.png)", "",
               "![trajectories](linetracking/finetune_trajectories.png)", "",
               f"Lap tables segmented from the MCAP run logs (seed {p.seeds[0]}; `python -m rtrrl.logs.laps FILE`):", ""]
     for cell, laps in lt["mcap"].items():
@@ -320,6 +356,7 @@ def task_figures(t: Section, out: Path, p) -> dict:
     figure_pretraining(t, figures)
     before, after = figure_eval(t, figures)
     figure_finetune(t, figures, "finetune", f"RTRRL fine-tuning ({t.title})")
+    figure_diagnostics(t, figures)
     figure_trajectories(t, figures)
     figure_autoencoder(t, figures)
     section = {"outputs": t, "before": before, "after": after}

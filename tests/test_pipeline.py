@@ -27,14 +27,14 @@ def test_smoke_pipeline_with_dvc_repro_in_a_clone(tmp_path):
     run(["dvc", "repro"], clone, env)
 
     report = (clone / "reports/report.md").read_text()
-    for figure in ["pretrain_val_loss", "eval_boxplot", "finetune_laps", "finetune_trajectories", "shift_laps",
-                   "ppo_laps", "autoencoder", "actions"]:
+    for figure in ["pretrain_val_loss", "eval_boxplot", "finetune_laps", "finetune_diagnostics", "finetune_trajectories",
+                   "shift_laps", "ppo_laps", "autoencoder", "actions"]:
         assert (clone / f"reports/carracing/{figure}.png").stat().st_size > 1000, figure
         assert f"carracing/{figure}.png" in report
     assert "| lru |" in report
     ppo_rows = [line for line in report.splitlines() if line.startswith("| lru |") and "±" in line]
     assert len(ppo_rows) == 1 and "nan" not in ppo_rows[0]  # the PPO-vs-RTRRL table has both numbers
-    for figure in ["pretrain_val_loss", "eval_boxplot", "finetune_laps", "finetune_intervention",
+    for figure in ["pretrain_val_loss", "eval_boxplot", "finetune_laps", "finetune_intervention", "finetune_diagnostics",
                    "finetune_trajectories", "shift_laps", "shift_sun_laps", "autoencoder", "actions"]:
         assert (clone / f"reports/linetracking/{figure}.png").stat().st_size > 1000, figure
         assert f"linetracking/{figure}.png" in report

@@ -36,6 +36,8 @@ def test_the_paper_profile_and_the_smoke_profile_parse():
     schedule = recipe.finetune.agent_config().actor_lr.optax()
     assert float(schedule(1999)) == 0.0 and np.isclose(float(schedule(2000)), 1e-5)  # the critic learns first
     assert np.isclose(float(schedule(10_000)), 1e-6) and recipe.finetune.feedback == "readout"
+    regime = load_params(ROOT / "experiments/profiles/paper.yaml", ROOT / "experiments/profiles/capped_shaped.yaml")
+    assert regime.finetune.agent_config().sigma_max == 0.1 and regime.env.tile_shaping and regime.finetune.adam
 
 
 @pytest.mark.parametrize(
@@ -43,6 +45,7 @@ def test_the_paper_profile_and_the_smoke_profile_parse():
     [
         ({"finetune": {"actor_lr": -1e-3}}, "finetune.actor_lr: -0.001 is below the minimum 0"),
         ({"finetune": {"lam": 1.5}}, "finetune.lam: 1.5 is above the maximum 1"),
+        ({"finetune": {"sigma_max": 0.05}}, "finetune.sigma_max: 0.05 must be greater than 0.05"),
         ({"ppo": {"chunk": 0}}, "ppo.chunk: 0 is below the minimum 1"),
         ({"finetune": {"laps": "ten"}}, "finetune.laps: expected int, got str 'ten'"),
         ({"pretrain": {"epoch": 3}}, "pretrain.epoch: unknown key"),

@@ -209,3 +209,5 @@ stages:
           cache: false
       - reports/report.md:
           cache: false
+      - reports/report.html:
+          cache: false

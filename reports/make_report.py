@@ -1,4 +1,5 @@
-"""Regenerate the paper's figures and tables from the pipeline's outputs (PNG files + reports/report.md).
+"""Regenerate the paper's figures and tables from the pipeline's outputs (PNG files, reports/report.md and the
+same page as reports/report.html, which opens in a browser).
 
     python reports/make_report.py [--params params.yaml] [--out reports]
 
@@ -379,6 +380,20 @@ def task_figures(t: Section, out: Path, p) -> dict:
     return section
 
 
+HTML_STYLE = """body { font-family: system-ui, sans-serif; max-width: 1200px; margin: 2em auto; padding: 0 1em; }
+table { border-collapse: collapse; margin: 1em 0; } th, td { border: 1px solid #ccc; padding: 0.25em 0.6em; }
+th { background: #f3f3f3; } img { max-width: 100%; } blockquote { color: #555; }"""
+
+
+def html_page(page: str) -> str:
+    """The Markdown report as one self-contained HTML page (the figures stay files beside it)."""
+    import markdown as md
+
+    body = md.markdown(page, extensions=["tables"])
+    return (f"<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\"><title>rtrrl report</title>"
+            f"<style>{HTML_STYLE}</style></head>\n<body>\n{body}\n</body></html>\n")
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--params", type=Path, default=Path("params.yaml"))
@@ -390,9 +405,12 @@ def main(argv=None):
         sys.exit(f"error: {err}")
     sections = [task_figures(t, args.out, p) for t in sections_of(p)]
     group = hashlib.sha256(args.params.read_bytes()).hexdigest()[:12]
-    (args.out / "report.md").write_text(markdown(p, group, sections))
+    page = markdown(p, group, sections)
+    (args.out / "report.md").write_text(page)
+    (args.out / "report.html").write_text(html_page(page))
     count = sum(len(list((args.out / t.name).glob("*.png"))) for t in TASKS.values())
-    print(f"wrote {args.out / 'report.md'} and {count} figures in {args.out}/{{carracing,linetracking}}")
+    print(f"wrote {args.out / 'report.md'}, {args.out / 'report.html'} and {count} figures in "
+          f"{args.out}/{{carracing,linetracking}}")
 
 
 if __name__ == "__main__":

@@ -6,7 +6,14 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pytest
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import pytest  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from browser import images_loaded, screenshot  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -39,6 +46,11 @@ def test_smoke_pipeline_with_dvc_repro_in_a_clone(tmp_path):
         assert (clone / f"reports/linetracking/{figure}.png").stat().st_size > 1000, figure
         assert f"linetracking/{figure}.png" in report
     assert "**lrcssm**" in report and "| log.mcap | 0 |" in report  # a lap table read from the MCAP log
+    page = clone / "reports/report.html"  # the same page in a browser: every figure loads, the page draws
+    loaded, total = images_loaded(page)
+    assert len(loaded) == total == report.count("![")
+    shot = plt.imread(screenshot(page, tmp_path / "report.png"))
+    assert shot.shape[1] == 1280 and shot[..., :3].std() > 0.05  # not a blank page
     sessions = sorted((clone / "data/linetracking/demos").glob("session_*"))
     assert len(sessions) == 2 and len(list(sessions[0].glob("frame_*.npz"))) == 200
 

@@ -41,6 +41,8 @@ def test_smoke_pipeline_with_dvc_repro_in_a_clone(tmp_path):
     assert "| lru |" in report
     ppo_rows = [line for line in report.splitlines() if line.startswith("| lru |") and "±" in line]
     assert len(ppo_rows) == 1 and "nan" not in ppo_rows[0]  # the PPO-vs-RTRRL table has both numbers
+    summary = [line for line in report.splitlines() if line.startswith(("| RTRRL, ", "| PPO, "))]
+    assert len(summary) == 6 and "| RTRRL, lrcssm | 775.4 ± 58.9 |" in report and "—" not in "".join(summary)
     for figure in ["pretrain_val_loss", "eval_boxplot", "finetune_laps", "finetune_intervention", "finetune_diagnostics",
                    "finetune_trajectories", "shift_laps", "shift_sun_laps", "autoencoder", "actions"]:
         assert (clone / f"reports/linetracking/{figure}.png").stat().st_size > 1000, figure

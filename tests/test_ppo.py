@@ -70,3 +70,17 @@ def test_an_update_with_zero_learning_rates_changes_nothing():
     same = jax.tree.map(lambda a, b: bool(jnp.all(a == b)), (frozen.actor, frozen.critic), (s.actor, s.critic))
     assert all(jax.tree.leaves(same))
     assert abs(metrics["mean_approx_kl"]) < 1e-5 and metrics["mean_clip_fraction"] == 0.0
+
+
+def test_both_fine_tuning_algorithms_sample_from_the_capped_behaviour_policy():
+    """finetune.sigma_max reaches PPO's and RTRRL's behaviour policy (the model's own σ bound stays)."""
+    from rtrrl.agent import AgentConfig
+    from rtrrl.model import ModelSpec
+    from rtrrl.train.lap_run import RTRRL
+    from rtrrl.train.ppo import PPOLaps
+
+    spec = ModelSpec("lru", 8, (1.0, 1.0), (3,))
+    model = spec.build(jax.random.PRNGKey(0))
+    assert PPOLaps(PPOConfig(sigma_max=0.1)).driver(spec, model, 0, None).ppo.policy.sigma_max == 0.1
+    assert RTRRL(AgentConfig(sigma_max=0.1)).driver(spec, model, 0, None).agent.agent.policy.sigma_max == 0.1
+    assert PPOLaps(PPOConfig()).driver(spec, model, 0, None).ppo.policy.sigma_max == spec.policy.sigma_max

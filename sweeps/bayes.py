@@ -6,7 +6,8 @@
 
 Search space (paper, Bayesian table): actor lr log-uniform [1e-7, 1e-4], critic lr log-uniform [1e-5, 1e-2],
 parameter-change penalty {0, 1e-2, 1e-5}, actor warmup {0, 1000, 3000} steps, and the actor-lr decay
-schedule {constant, linear, cosine, exponential}. Needs pretrained checkpoints: without them it stops before
+schedule {constant, linear, cosine, exponential}. A trial is pruned when, after at least 3 laps in which its
+actor learns, the mean of those laps' returns is below the median of the other trials' at the same lap. Needs pretrained checkpoints: without them it stops before
 any worker starts, naming the files and the `dvc repro` command that makes them.
 """
 
@@ -33,7 +34,7 @@ def suggest(trial: optuna.Trial) -> dict:
 def open_study(args, seed: int | None = None) -> optuna.Study:
     return optuna.create_study(
         study_name=args.study_name, storage=driver.storage(args.storage, args.study_name), direction="maximize",
-        sampler=optuna.samplers.TPESampler(seed=seed), pruner=optuna.pruners.MedianPruner(n_warmup_steps=1),
+        sampler=optuna.samplers.TPESampler(seed=seed), pruner=optuna.pruners.MedianPruner(n_warmup_steps=2),
         load_if_exists=True,
     )
 

@@ -5,8 +5,8 @@
     python sweeps/grid.py --profile smoke --workers 2
 
 Grid (paper): actor lr {1e-3, 1e-4, 1e-5, 1e-6}, critic lr {1e-3, 1e-4, 1e-5}, entropy {0, 1e-3, 1e-4},
-penalty {0, 1e-2, 1e-4, 1e-5}, actor warmup {0, 1000, 3000, 10000}. Every point is one trial; a point whose
-trial failed is queued again when the study is resumed. Needs pretrained checkpoints: without them it stops
+penalty {0, 1e-2, 1e-4, 1e-5}, actor warmup {0, 1000, 3000, 10000}. Every point is one trial, measured to
+the end (no pruning); a point whose trial failed is queued again when the study is resumed. Needs pretrained checkpoints: without them it stops
 before any worker starts, naming the files and the `dvc repro` command that makes them.
 """
 
@@ -48,7 +48,7 @@ def suggest(trial: optuna.Trial) -> dict:
 
 def open_study(args) -> optuna.Study:
     return optuna.create_study(study_name=args.study_name, storage=driver.storage(args.storage, args.study_name),
-                               direction="maximize", load_if_exists=True)
+                               direction="maximize", pruner=optuna.pruners.NopPruner(), load_if_exists=True)
 
 
 def worker(args, index: int, n_trials: int):

@@ -1,8 +1,9 @@
 """The sweep objective: fine-tune pretrained CarRacing policies with a trial's hyperparameters, then evaluate.
 
-value = mean over `seeds_per_trial` seeds of the median evaluation return after fine-tuning. Each lap reports
-the running mean lap return as an intermediate value (for pruning) and writes its MLflow metric at once, so a
-killed trial's run keeps the laps it finished. A run that diverges (non-finite returns, or the agent's
+value = mean over `seeds_per_trial` seeds of the median evaluation return after fine-tuning. Each lap writes
+its MLflow metric at once, so a killed trial's run keeps the laps it finished. Each lap in which the actor
+learns (from `first_learning_lap` on) reports the running mean of those laps' returns as an intermediate value
+for pruning: the laps before it are the clone's, the same in every trial, so pruning on them is pruning on noise. A run that diverges (non-finite returns, or the agent's
 non-finite guard had to skip or restore) raises `Diverged`: the trial FAILS and the study goes on; ±inf is
 never returned as a result.
 """
@@ -41,13 +42,21 @@ def with_finetune(params: Params, values: dict) -> Params:
     return dataclasses.replace(params, finetune=dataclasses.replace(params.finetune, **values))
 
 
-def report_lap(trial: optuna.Trial, mlrun, lap_returns: list[float], seed: int, lap: dict):
-    """`run_finetune`'s `on_lap`: the lap's return to MLflow (written now) and the running mean to Optuna."""
-    lap_returns.append(lap["return"])
+def first_learning_lap(params: Params) -> int:
+    """The first lap in which the actor's rate is not 0 (`finetune.delay_steps` holds it at 0)."""
+    return -(-params.finetune.delay_steps // params.env.lap_steps)
+
+
+def report_lap(trial: optuna.Trial, mlrun, lap_returns: list[float], seed: int, lap: dict, first_lap: int = 0):
+    """`run_finetune`'s `on_lap`: the lap's return to MLflow (written now); from lap `first_lap` on, also the
+    running mean of the reported laps' returns to Optuna (step = how many laps it holds − 1)."""
     if not math.isfinite(lap["return"]) or lap["mean_skipped"] > 0 or lap["mean_restored"] > 0:
         raise Diverged(f"trial {trial.number}: non-finite updates in lap {lap['lap']}")
     mlrun.log_metrics({f"seed{seed}.lap_return": lap["return"]}, step=lap["lap"])  # stamped as it ends
     mlrun.flush()
+    if lap["lap"] < first_lap:
+        return
+    lap_returns.append(lap["return"])
     trial.report(float(np.mean(lap_returns)), step=len(lap_returns) - 1)
     if trial.should_prune():
         raise optuna.TrialPruned()
@@ -61,7 +70,7 @@ def run_trial(trial: optuna.Trial, params: Params, values: dict, *, cell: str, s
                    {"cell": cell, "trial": trial.number}) as mlrun:
         lap_returns: list[float] = []
         for seed in seeds:
-            on_lap = functools.partial(report_lap, trial, mlrun, lap_returns, seed)
+            on_lap = functools.partial(report_lap, trial, mlrun, lap_returns, seed, first_lap=first_learning_lap(p))
             with tempfile.TemporaryDirectory() as folder:
                 try:
                     run_finetune(p, task, cell, seed, checkpoint=checkpoint_path(checkpoints, cell, seed),

@@ -307,3 +307,27 @@ def test_a_sweep_worker_killed_mid_trial(tmp_path, checkpoints):
         JournalFileBackend(str(journal))))
     states = {t.number: t.state.name for t in study.trials}
     assert states[killed] == "FAIL" and sorted(states.values()) == ["COMPLETE"] * 3 + ["FAIL"], (states, out[-3000:])
+
+
+def test_pruning_sees_only_the_laps_in_which_the_actor_learns():
+    """Laps held by `finetune.delay_steps` are the clone's in every trial: they go to MLflow, not to the pruner."""
+    import dataclasses
+
+    from objective import first_learning_lap, report_lap
+
+    from rtrrl.config import load_params
+
+    params = load_params(ROOT / "params.yaml")
+    held = dataclasses.replace(params, finetune=dataclasses.replace(params.finetune, delay_steps=2500))
+    assert first_learning_lap(held) == 3 and first_learning_lap(params) == -(-params.finetune.delay_steps // 1000)
+
+    class Run:  # the MLflow side is tested in test_tracking.py
+        def log_metrics(self, *a, **k): ...
+        def flush(self): ...
+
+    trial, returns = optuna.create_study().ask(), []
+    for lap, ret in enumerate([10.0, 20.0, 30.0, 40.0, 60.0]):
+        report_lap(trial, Run(), returns, 0, {"lap": lap, "return": ret, "mean_skipped": 0, "mean_restored": 0},
+                   first_lap=3)
+    assert returns == [40.0, 60.0]
+    assert trial.storage.get_trial(trial._trial_id).intermediate_values == {0: 40.0, 1: 50.0}

@@ -12,6 +12,7 @@ before any worker starts, naming the files and the `dvc repro` command that make
 
 from __future__ import annotations
 
+import functools
 import itertools
 
 import driver
@@ -32,18 +33,29 @@ GRID = {
 }
 
 
-def points(baseline: dict, full: bool) -> list[dict]:
+def grid_with(baseline: dict) -> dict:
+    """GRID with the baseline's value of each factor added where the paper's grid lacks it (e.g. a profile's
+    actor lr 3e-6), so the one-factor-at-a-time points around the baseline are points of the grid."""
+    return {name: sorted(set(values) | {baseline[name]}, reverse=name != "warmup_steps")
+            for name, values in GRID.items()}
+
+
+def points(grid: dict, baseline: dict, full: bool) -> list[dict]:
     """The grid's points: the full product, or the baseline with one factor changed at a time."""
     if full:
-        return [dict(zip(GRID, values)) for values in itertools.product(*GRID.values())]
+        return [dict(zip(grid, values)) for values in itertools.product(*grid.values())]
     out = [dict(baseline)]
-    for name, values in GRID.items():
+    for name, values in grid.items():
         out += [{**baseline, name: v} for v in values if v != baseline[name]]
     return out
 
 
-def suggest(trial: optuna.Trial) -> dict:
-    return {name: trial.suggest_categorical(name, values) for name, values in GRID.items()}
+def suggest(trial: optuna.Trial, grid: dict) -> dict:
+    return {name: trial.suggest_categorical(name, values) for name, values in grid.items()}
+
+
+def baseline_of(params) -> dict:
+    return {name: getattr(params.finetune, name) for name in GRID}
 
 
 def open_study(args) -> optuna.Study:
@@ -53,8 +65,10 @@ def open_study(args) -> optuna.Study:
 
 def worker(args, index: int, n_trials: int):
     driver.worker_setup(index)
-    driver.optimize(open_study(args), driver.objective_for(args, driver.load(args), suggest), n_trials,
-                    catch=(Diverged,))
+    params = driver.load(args)
+    grid = grid_with(baseline_of(params))
+    driver.optimize(open_study(args), driver.objective_for(args, params, functools.partial(suggest, grid=grid)),
+                    n_trials, catch=(Diverged,))
 
 
 def waiting(study) -> int:
@@ -92,10 +106,8 @@ def main(argv=None):
     args.study_name = args.study_name or f"grid-{'full' if args.full else 'ofat'}-{args.cell}-{args.profile or 'params'}"
     study = open_study(args)
     driver.fail_dead_workers(study)  # a study whose sweep was killed: its points are queued again
-    f = params.finetune
-    baseline = {"actor_lr": f.actor_lr, "critic_lr": f.critic_lr, "entropy": f.entropy, "penalty": f.penalty,
-                "warmup_steps": f.warmup_steps}
-    done = enqueue_todo(study, points(baseline, args.full))
+    baseline = baseline_of(params)
+    done = enqueue_todo(study, points(grid_with(baseline), baseline, args.full))
     print(f"study {args.study_name}: {done} points done, {waiting(study)} queued, {args.workers} worker(s)")
     driver.run_workers(worker, args, open_study, waiting)
     driver.write_best(open_study(args), args.best_out)

@@ -331,3 +331,18 @@ def test_pruning_sees_only_the_laps_in_which_the_actor_learns():
                    first_lap=3)
     assert returns == [40.0, 60.0]
     assert trial.storage.get_trial(trial._trial_id).intermediate_values == {0: 40.0, 1: 50.0}
+
+
+def test_grid_points_around_a_baseline_off_the_papers_grid_can_be_suggested(tmp_path):
+    """A profile's actor lr 3e-6 is no value of the paper's grid: its OFAT points must still run as trials."""
+    import grid
+
+    baseline = {"actor_lr": 3e-6, "critic_lr": 1e-4, "entropy": 0.0, "penalty": 1e-5, "warmup_steps": 0}
+    values = grid.grid_with(baseline)
+    assert values["actor_lr"] == [1e-3, 1e-4, 1e-5, 3e-6, 1e-6] and values["critic_lr"] == grid.GRID["critic_lr"]
+    wanted = grid.points(values, baseline, full=False)
+    assert len(wanted) == 1 + sum(len(v) - 1 for v in values.values()) and wanted[0] == baseline
+    study = optuna.create_study()
+    grid.enqueue_todo(study, wanted)
+    suggested = [grid.suggest(study.ask(), values) for _ in wanted]
+    assert suggested == wanted

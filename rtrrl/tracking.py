@@ -119,17 +119,27 @@ class Run:
 
 
 def parent_run(stage: str, group: str) -> str:
-    """The id of the parent run for `stage` in `group` (e.g. a pipeline's params hash), created once."""
+    """The id of the parent run for `stage` in `group` (e.g. a pipeline's params hash), created once.
+
+    Processes that look at the same time (the matrix members of `experiments/repro.py`, sweep workers) may
+    each create one: all of them then take the oldest (start time, then id) and delete their own."""
     client = _client()
     experiment = ensure_experiment()
     query = f"tags.`rtrrl.stage` = '{stage}' and tags.`rtrrl.group` = '{group}' and tags.`rtrrl.parent` = 'true'"
-    found = client.search_runs([experiment], filter_string=query, max_results=1)
-    if found:
-        return found[0].info.run_id
+
+    def oldest():
+        found = client.search_runs([experiment], filter_string=query, max_results=100)
+        return min(found, key=lambda r: (r.info.start_time, r.info.run_id)).info.run_id if found else None
+
+    if (existing := oldest()) is not None:
+        return existing
     run = client.create_run(experiment, run_name=stage, tags={"rtrrl.stage": stage, "rtrrl.group": group,
                                                               "rtrrl.parent": "true", **source_tags()})
     client.set_terminated(run.info.run_id)
-    return run.info.run_id
+    chosen = oldest()
+    if chosen != run.info.run_id:
+        client.delete_run(run.info.run_id)
+    return chosen
 
 
 @contextmanager

@@ -79,3 +79,26 @@ def test_a_sweep_trial_writes_each_lap_as_it_ends(store):
         for lap in range(2):
             report_lap(trial, run, [], 0, {"lap": lap, "return": 1.5, "mean_skipped": 0, "mean_restored": 0})
             assert len(store.get_metric_history(run.run_id, "seed0.lap_return")) == lap + 1
+
+
+def _parent_after(barrier, results, group):
+    barrier.wait()  # all processes look for the parent at once, before any has created one
+    results.put(tracking.parent_run("race", group))
+
+
+def test_processes_that_create_a_stages_parent_at_once_all_take_one(store):
+    """The matrix members of experiments/repro.py start side by side: one parent run per stage and group."""
+    import multiprocessing as mp
+
+    ctx = mp.get_context("spawn")  # the children inherit MLFLOW_TRACKING_URI from the fixture's environment
+    barrier, results = ctx.Barrier(4), ctx.Queue()
+    procs = [ctx.Process(target=_parent_after, args=(barrier, results, "racing")) for _ in range(4)]
+    for proc in procs:
+        proc.start()
+    ids = [results.get(timeout=120) for _ in procs]
+    for proc in procs:
+        proc.join()
+    query = "tags.`rtrrl.stage` = 'race' and tags.`rtrrl.group` = 'racing'"
+    active = store.search_runs([tracking.ensure_experiment()], filter_string=query)
+    assert len(set(ids)) == 1 and [r.info.run_id for r in active] == ids[:1], (ids, active)
+    assert tracking.parent_run("race", "racing") == ids[0]

@@ -1,4 +1,6 @@
-"""The smoke pipeline end to end: `dvc repro` in a fresh clone, then the report and the MLflow runs."""
+"""The smoke pipeline end to end in a fresh clone, its (cell, seed) members side by side
+(`experiments/repro.py --jobs 2`: DVC's queue, then `dvc repro` from the run cache); then the report and the
+MLflow runs."""
 
 import json
 import os
@@ -31,7 +33,9 @@ def test_smoke_pipeline_with_dvc_repro_in_a_clone(tmp_path):
     env = {**os.environ, "DVC_NO_ANALYTICS": "1", "PYTHONPATH": str(clone)}
     env.pop("MLFLOW_TRACKING_URI", None)
     run([sys.executable, "experiments/profile.py", "smoke"], clone, env)
-    run(["dvc", "repro"], clone, env)
+    run([sys.executable, "experiments/repro.py", "--jobs", "2", "--poll", "1"], clone, env)
+    assert "Data and pipelines are up to date." in run(["dvc", "repro"], clone, env).stdout  # nothing left to do
+    assert run(["dvc", "exp", "list", "--name-only"], clone, env).stdout.strip() == ""  # the members' experiments are gone
 
     report = (clone / "reports/report.md").read_text()
     for figure in ["pretrain_val_loss", "eval_boxplot", "finetune_laps", "finetune_diagnostics", "finetune_trajectories",
@@ -62,6 +66,7 @@ def test_smoke_pipeline_with_dvc_repro_in_a_clone(tmp_path):
     experiment = client.get_experiment_by_name("rtrrl")
     runs = client.search_runs([experiment.experiment_id], max_results=500)
     parents = {r.info.run_id: r.data.tags["rtrrl.stage"] for r in runs if r.data.tags.get("rtrrl.parent") == "true"}
+    assert len(parents) == len(set(parents.values())), sorted(parents.values())  # members side by side, one parent
     children = [r for r in runs if "mlflow.parentRunId" in r.data.tags]
     for stage in ["pretrain", "evaluate_pretrained", "finetune", "evaluate_finetuned", "shift", "ppo", "evaluate_ppo"]:
         mine = [r for r in children if parents.get(r.data.tags["mlflow.parentRunId"]) == stage]

@@ -1,0 +1,149 @@
+"""`dvc repro` with the (cell, seed) matrix side by side on N cores, by DVC's own queue and run cache.
+
+    python experiments/repro.py --jobs 2        # what `dvc repro` does, with 2 matrix members at a time
+    python experiments/repro.py --dry           # the members it would queue, and nothing else
+
+1. `dvc repro` of the stages that no matrix member owns (the demonstrations), in the workspace.
+2. One queued DVC experiment per (cell, seed) whose stages are not up to date: `dvc exp run --queue` with
+   that member's stages as targets (pretrain@CELL-SEED, evaluate_pretrained@CELL-SEED, ... and the
+   LineTracking ones). `dvc queue start --jobs N` runs them side by side, each in a temporary copy of the
+   workspace (the tracked files, with their uncommitted changes; untracked files are not copied), and every
+   stage that finishes goes to DVC's run cache. Their MLflow runs go to the workspace's mlflow.db (DVC sets
+   DVC_ROOT to the workspace), under one parent run per stage.
+3. `dvc repro` in the workspace: each member's stages are restored from the run cache ("is cached -
+   skipping run") and what needs all of them (the report) runs. `dvc repro` right after has nothing to do.
+
+A rerun after a change queues only the members whose stages changed; a killed run resumes: the stages that
+finished are in the run cache, so the member's experiment restores them and runs the rest. The queued
+experiments are removed once their outputs are in the workspace (`dvc exp show` stays clean).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from collections import defaultdict
+
+PREFIX = "matrix-"  # the names of this command's queued experiments: matrix-CELL-SEED
+
+
+def dvc(*args: str, capture: bool = True) -> str:
+    result = subprocess.run(["dvc", *args], capture_output=capture, text=True)
+    if result.returncode != 0:
+        detail = f"\n{result.stdout}{result.stderr}" if capture else ""
+        sys.exit(f"error: `dvc {' '.join(args)}` failed with exit code {result.returncode}{detail}")
+    return result.stdout if capture else ""
+
+
+def members(stage_names: list[str]) -> tuple[list[str], dict[str, list[str]]]:
+    """(stages outside the matrix, {"CELL-SEED": its stages}) from `dvc stage list` names: a matrix stage is
+    NAME@CELL-SEED or NAME@CELL-SEED-KIND (dvc.yaml's matrices list `cell` and `seed` first)."""
+    shared, matrix = [], defaultdict(list)
+    for name in stage_names:
+        if "@" not in name:
+            shared.append(name)
+            continue
+        cell, seed, *_ = name.split("@", 1)[1].split("-")
+        if not seed.isdigit():
+            sys.exit(f"error: matrix stage {name!r} in dvc.yaml: its matrix must start with `cell` and `seed`")
+        matrix[f"{cell}-{seed}"].append(name)
+    return shared, dict(matrix)
+
+
+def upstream_of_matrix(shared: list[str], matrix: dict[str, list[str]]) -> list[str]:
+    """The stages outside the matrix that no matrix stage leads to (`dvc dag --dot` edges): the inputs every
+    member needs (demonstrations), not what needs the members (the report)."""
+    edges = [tuple(part.strip().strip(";").strip('"') for part in line.split("->"))
+             for line in dvc("dag", "--dot").splitlines() if "->" in line]
+    downstream = {name for stages in matrix.values() for name in stages}
+    while grown := {target for source, target in edges if source in downstream} - downstream:
+        downstream |= grown
+    return [name for name in shared if name not in downstream]
+
+
+def changed_stages() -> set[str]:
+    """The stages that `dvc repro` would run (their own deps, params or outputs changed, or never run)."""
+    return set(json.loads(dvc("status", "--json") or "{}"))
+
+
+def queue_status() -> dict[str, str]:
+    """{experiment name: Queued | Running | Success | Failed} of this command's experiments."""
+    status = {}
+    for line in dvc("queue", "status").splitlines():
+        fields = line.split()
+        if len(fields) >= 4 and fields[1].startswith(PREFIX):
+            status[fields[1]] = fields[-1]
+    return status
+
+
+def wait_for(names: list[str], poll_s: float) -> list[str]:
+    """Block until every experiment in `names` has ended; the ones that failed."""
+    from tqdm import tqdm
+
+    with tqdm(total=len(names), desc="matrix members", unit="member") as bar:
+        while True:
+            status = queue_status()
+            ended = [n for n in names if status.get(n) in ("Success", "Failed")]
+            bar.n = len(ended)
+            bar.set_postfix(running=sum(status.get(n) == "Running" for n in names))
+            bar.refresh()
+            if len(ended) == len(names):
+                return [n for n in names if status[n] == "Failed"]
+            time.sleep(poll_s)
+
+
+def remove_experiments(names: list[str]):
+    """Drop the queue entries and experiment refs of `names` (their outputs stay in the cache)."""
+    if entries := [n for n in names if queue_status().get(n) not in (None, "Running")]:
+        dvc("queue", "remove", *entries)
+    if refs := [n for n in names if n in dvc("exp", "list", "--name-only").split()]:
+        dvc("exp", "remove", *refs)
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--jobs", type=int, default=2, help="matrix members run side by side (default 2)")
+    parser.add_argument("--dry", action="store_true", help="print the members that would be queued, run nothing")
+    parser.add_argument("--poll", type=float, default=5.0, help="seconds between looks at the queue")
+    args = parser.parse_args(argv)
+    if args.jobs < 1:
+        sys.exit(f"error: --jobs must be ≥ 1, got {args.jobs}")
+    shared, matrix = members(dvc("stage", "list", "--name-only").split())
+    changed = changed_stages()
+    inputs = [name for name in upstream_of_matrix(shared, matrix) if name in changed]
+    if args.dry:
+        print(f"inputs to make first: {', '.join(inputs) or 'none'} (the members are judged after them)")
+    elif inputs:  # before the members, or each member's experiment would make them again
+        dvc("repro", *inputs, capture=False)
+        changed = changed_stages()
+    todo = {key: stages for key, stages in matrix.items() if changed & set(stages)}
+    print(f"{len(todo)} of {len(matrix)} (cell, seed) members to run: {', '.join(todo) or 'none'}")
+    if args.dry:
+        return
+    from rtrrl.tracking import ensure_experiment
+
+    ensure_experiment()  # the MLflow database and experiment exist before parallel writers start
+    names = []
+    stale = queue_status()
+    for key, stages in todo.items():
+        name = PREFIX + key
+        if stale.get(name) in ("Queued", "Running"):  # a killed run left it going: wait for it
+            names.append(name)
+            continue
+        remove_experiments([name])
+        dvc("exp", "run", "--queue", "--name", name, *stages)
+        names.append(name)
+    if names:
+        dvc("queue", "start", "--jobs", str(args.jobs))
+        failed = wait_for(names, args.poll)
+        if failed:
+            sys.exit(f"error: {len(failed)} member(s) failed: {', '.join(failed)}; see `dvc queue logs NAME`")
+    dvc("repro", capture=False)  # restores every member from the run cache, then the report
+    remove_experiments(names)
+
+
+if __name__ == "__main__":
+    main()

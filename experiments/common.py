@@ -15,7 +15,9 @@ PENALTY_K_FLAG = Flag("--penalty-k", "env.penalty_k", "centreline penalty factor
 ENV_FLAGS = {
     "CarRacing": [PENALTY_K_FLAG, Flag("--lap-steps", "env.lap_steps", "step limit of one lap (episode)"), RENDERER_FLAG,
                   Flag("--tile-shaping", "env.tile_shaping", "learners add potential-based shaping of the tile reward "
-                       "(returns and logs stay the environment's)")],
+                       "(returns and logs stay the environment's)"),
+                  Flag("--eval-every-lap", "env.eval_every_lap", "fine-tuning evaluates the mode on the evaluation "
+                       "tracks after every lap (laps.jsonl: eval_returns, eval_median_return)")],
     "LineTracking": [
         Flag("--layout", "linetracking.layout", "line layout"),
         Flag("--d-max", "linetracking.d_max", "operator intervention distance (m)"),
@@ -37,6 +39,8 @@ FINETUNE_FLAGS = [
     Flag("--adam", "finetune.adam", "Adam on the ascent direction instead of plain SGD"),
     Flag("--critic-adam", "finetune.critic_adam", "Adam (or, with --no-critic-adam, SGD) for the critic only; "
          "unset: as --adam"),
+    Flag("--actor-b1", "finetune.actor_b1", "Adam's β1 for the RTRRL actor: its steps follow the mean direction of "
+         "the last ≈ 1/(1 − β1) steps"),
     Flag("--clip-norm", "finetune.clip_norm", "global-norm clip of the ascent direction"),
     Flag("--feedback", "finetune.feedback", "CT-RNN (RFLO): the output error through a fixed random B (feedback "
          "alignment) or the readout's Wᵀ"),

@@ -144,6 +144,36 @@ def figure_finetune(t: Section, out: Path, stage: str, title: str, key: str = "r
     plt.close(fig)
 
 
+def figure_eval_per_lap(t: Section, out: Path, stage: str, title: str) -> bool:
+    """The paper's line plot: per cell, the median evaluation return (mode, every evaluation track of every
+    seed) before fine-tuning (lap 0: the pretrained model's evaluation) and after each lap, with a ±std band.
+    Needs the laps' `eval_returns` (`env.eval_every_lap`); whether it drew anything."""
+    fig, ax = plt.subplots(figsize=(5, 3.5))
+    drawn = False
+    for cell in t.cells:
+        per_seed = []
+        for s in t.seeds:
+            laps = [lap["eval_returns"] for lap in t.laps(stage, cell, s) if "eval_returns" in lap]
+            before = [e["return"] for e in (t.metrics("eval_pretrained", cell, s) or {"episodes": []})["episodes"]]
+            if laps and len(before) == len(laps[0]):
+                per_seed.append(np.array([before, *laps]))  # (laps + 1, episodes)
+        if not per_seed:
+            continue
+        n = min(len(r) for r in per_seed)
+        values = np.concatenate([r[:n] for r in per_seed], axis=1)  # (laps + 1, seeds × episodes)
+        median, std = np.median(values, axis=1), values.std(axis=1)
+        ax.plot(np.arange(n), median, marker=".", label=cell)
+        ax.fill_between(np.arange(n), median - std, median + std, alpha=0.25)
+        drawn = True
+    ax.set(xlabel="fine-tuning laps", ylabel=f"median {t.task.labels.eval_return}", title=title)
+    if drawn:
+        ax.legend()
+    fig.tight_layout()
+    fig.savefig(out / f"{stage}_eval_laps.png", dpi=120)
+    plt.close(fig)
+    return drawn
+
+
 #: Per-lap diagnostics of a fine-tuning run (laps.jsonl keys) and their panel titles.
 DIAGNOSTICS = (("mean_abs_td_error", "mean |δ|"), ("mean_value", "critic: mean v̂"),
                ("discounted_return", "discounted return G (lap start)"), ("mean_speed", "speed"),
@@ -324,8 +354,13 @@ def markdown(p, group: str, sections: list[dict]) -> str:
     ]
     _pretraining_and_evaluation(cr, lines)
     lines += ["", "![evaluation](carracing/eval_boxplot.png)", "", "### Fine-tuning", "",
-              "![laps](carracing/finetune_laps.png)", "",
-              "Per-lap diagnostics (laps.jsonl; the same keys are in each run's MLflow metrics):", "",
+              "Return of each fine-tuning lap (the sampled actions RTRRL learns from, on the fine-tuning track "
+              f"{p.env.finetune_track}):", "", "![laps](carracing/finetune_laps.png)", ""]
+    if p.env.eval_every_lap:
+        lines += ["The paper's line plot: the mode's median evaluation return over the evaluation tracks and seeds, "
+                  "before fine-tuning (lap 0) and after each lap (±std):", "",
+                  "![evaluation per lap](carracing/finetune_eval_laps.png)", ""]
+    lines += ["Per-lap diagnostics (laps.jsonl; the same keys are in each run's MLflow metrics):", "",
               "![diagnostics](carracing/finetune_diagnostics.png)", "",
               "![trajectories](carracing/finetune_trajectories.png)", "",
               "### Distribution shift (steering offset)", "",
@@ -343,6 +378,8 @@ def markdown(p, group: str, sections: list[dict]) -> str:
         lines.append(f"| {cell} | {np.median(r):.1f} | {np.mean(r):.1f} ± {np.std(r):.1f} | {np.median(q):.1f} | "
                      f"{np.mean(q):.1f} ± {np.std(q):.1f} | {len(cr['ppo'].get(cell, []))} |")
     lines += ["", "![PPO laps](carracing/ppo_laps.png)", ""]
+    if p.env.eval_every_lap:
+        lines += ["![PPO evaluation per lap](carracing/ppo_eval_laps.png)", ""]
 
     q = p.linetracking
     lines += [
@@ -382,6 +419,8 @@ def task_figures(t: Section, out: Path, p) -> dict:
     figure_pretraining(t, figures)
     before, after = figure_eval(t, figures)
     figure_finetune(t, figures, "finetune", f"RTRRL fine-tuning ({t.title})")
+    if t.task.evaluates_every_lap(p):
+        figure_eval_per_lap(t, figures, "finetune", f"Evaluation after each RTRRL lap ({t.title})")
     figure_diagnostics(t, figures)
     figure_trajectories(t, figures)
     figure_autoencoder(t, figures)
@@ -398,6 +437,8 @@ def task_figures(t: Section, out: Path, p) -> dict:
         section["shift_sun"] = shift_table(t, "shift_sun")
     if "ppo" in t.task.stages:
         figure_finetune(t, figures, "ppo", f"PPO fine-tuning ({t.title})")
+        if t.task.evaluates_every_lap(p):
+            figure_eval_per_lap(t, figures, "ppo", f"Evaluation after each PPO lap ({t.title})")
         section["ppo"] = eval_values(t, "ppo")
     if t.task.logs_mcap:
         section["mcap"] = mcap_lap_tables(t, p.seeds[0])

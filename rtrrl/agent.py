@@ -61,6 +61,7 @@ class AgentConfig:
     penalty_eps: float | None = None  # None: β‖Δθ‖²; else β·sqrt(‖Δθ‖² + ε²), the un-squared norm
     adam: bool = False
     critic_adam: bool | None = None  # Adam for the critic only; None: as `adam`
+    actor_b1: float = 0.9  # Adam's β1 for the actor: its steps follow the mean direction of the last ≈ 1/(1 − β1) steps
     clip_norm: float | None = None
     feedback: str = "random"  # RFLO cells get the output error through "random" B or the "readout"'s Wᵀ
     discount_accumulator: bool = False  # the original RTRRL code's I ← γ I on the actor's step size
@@ -74,6 +75,8 @@ class AgentConfig:
         for name in ("gamma", "lambda_actor", "lambda_critic"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)}")
+        if not 0.0 <= self.actor_b1 < 1.0:
+            raise ValueError(f"actor_b1 must be in [0, 1), got {self.actor_b1}")
         for name in ("entropy", "penalty"):
             if not getattr(self, name) >= 0.0:
                 raise ValueError(f"{name} must be ≥ 0, got {getattr(self, name)}")
@@ -206,7 +209,7 @@ class Agent:
     @property
     def rule_actor(self) -> UpdateRule:
         c = self.config
-        return UpdateRule(c.actor_lr, adam=c.adam, clip_norm=c.clip_norm, bound=c.actor_bound)
+        return UpdateRule(c.actor_lr, adam=c.adam, clip_norm=c.clip_norm, bound=c.actor_bound, b1=c.actor_b1)
 
     @property
     def guard(self) -> FiniteGuard:

@@ -74,6 +74,7 @@ class EnvConfig:
     finetune_track: int = 20000
     renderer: Literal["fast", "stock"] = "fast"  # rtrrl's byte-identical, faster CarRacing, or gymnasium's
     tile_shaping: bool = False  # learners get potential-based shaping of the tile reward (rtrrl.envs.carracing.TileShaping)
+    eval_every_lap: bool = True  # fine-tuning (RTRRL, PPO) evaluates the mode on eval_tracks after every lap (the paper's line plot)
 
 
 #: The library's RTRRL defaults (the paper's fine-tuning table), the defaults of `finetune`.
@@ -95,6 +96,7 @@ class FinetuneConfig:
     penalty: float = num(_RTRRL.penalty, ge=0)
     adam: bool = _RTRRL.adam
     critic_adam: bool | None = _RTRRL.critic_adam  # None: as `adam`
+    actor_b1: float = num(_RTRRL.actor_b1, ge=0, le=0.9999)  # Adam's β1 for the actor (RTRRL)
     clip_norm: float | None = _RTRRL.clip_norm
     feedback: Literal["random", "readout"] = _RTRRL.feedback  # how CT-RNN (RFLO) receives the output error
     natural_score: bool = _RTRRL.natural_score  # the actor's score ∂log π/∂z scaled by σ² (the Gaussian's natural gradient)
@@ -108,7 +110,7 @@ class FinetuneConfig:
             actor_lr=Schedule(self.actor_lr, self.warmup_steps, self.decay, self.decay_steps,
                               delay_steps=self.delay_steps),
             critic_lr=Schedule(self.critic_lr), entropy=self.entropy, penalty=self.penalty, adam=self.adam,
-            critic_adam=self.critic_adam, clip_norm=self.clip_norm, feedback=self.feedback,
+            critic_adam=self.critic_adam, actor_b1=self.actor_b1, clip_norm=self.clip_norm, feedback=self.feedback,
             natural_score=self.natural_score, actor_bound=self.actor_bound, critic_bound=self.critic_bound,
             sigma_max=self.sigma_max,
         )

@@ -178,12 +178,25 @@ def log_path(out: Path) -> Path:
     return out / ("log.mcap" if done == 0 else f"log.from-lap-{done:03d}.mcap")
 
 
+def lap_evaluation(params: Params, task: Task, spec: ModelSpec, encode, seed: int, env) -> Callable[[object], dict]:
+    """evaluate(actor) = {"eval_returns": the mode's return per evaluation episode, "eval_median_return"}:
+    the task's evaluation (`run_evaluate`'s episodes) of an actor in the middle of fine-tuning."""
+
+    def evaluate_actor(actor) -> dict:
+        returns = [r["return"] for r in evaluate(env, actor, spec.policy, task.eval_seeds(params, seed), encode=encode)]
+        return {"eval_returns": returns, "eval_median_return": float(np.median(returns))}
+
+    return evaluate_actor
+
+
 def run_finetune(params: Params, task: Task, cell: str | None, seed: int, *, stage: str = "finetune",
                  checkpoint: Path | None = None, out: Path | None = None, summary: Path | None = None,
                  on_lap: Callable[[dict], None] | None = None, progress: bool = True) -> dict:
     """Fine-tune the pretrained (cell, seed) (or `checkpoint`) lap by lap into the run folder `out` (resumable):
-    RTRRL, with the steering shift at the `SHIFTED` stages, or the PPO baseline at stage "ppo". Writes the
-    lap summaries to `summary` too; returns {"laps", "final_return"}."""
+    RTRRL, with the steering shift at the `SHIFTED` stages, or the PPO baseline at stage "ppo". Where the task
+    evaluates every lap (CarRacing's `env.eval_every_lap`), the un-shifted stages add the mode's evaluation
+    after each lap to its summary (`lap_evaluation`). Writes the lap summaries to `summary` too; returns
+    {"laps", "final_return"}."""
     checkpoint = Path(checkpoint or task.outputs.checkpoint(cell, seed))
     out = Path(out or task.outputs.run(stage, cell, seed))
     spec, model, _ = load_model(checkpoint, expect=None if cell is None else {"cell": cell})
@@ -195,14 +208,18 @@ def run_finetune(params: Params, task: Task, cell: str | None, seed: int, *, sta
     log = log_path(out) if task.logs_mcap else None
     env = task.make_env(params, shift=shift, sun=stage == "shift_sun", log=log,
                         run=run_record(params, stage, spec.cell, seed, checkpoint))
+    eval_env = task.make_env(params) if task.evaluates_every_lap(params) and not shifted else None
     try:
         lap_rows = run_laps(
             env, spec, model, algorithm, out, laps=laps, seed=seed, track_seed=task.finetune_track(params),
             summed_info=task.summed_info, record=task.record, summarise_trace=task.summarise_trace,
             step_counter=lambda e: find_wrapper(e, SteeringShift), on_lap=on_lap, progress=progress,
+            evaluate_lap=None if eval_env is None else lap_evaluation(params, task, spec, model.encode, seed, eval_env),
         )
     finally:
         env.close()
+        if eval_env is not None:
+            eval_env.close()
     result = {"laps": lap_rows, "final_return": lap_rows[-1]["return"]}
     if summary is not None:
         write_json(summary, result)

@@ -60,6 +60,7 @@ class Task:
     selection: Callable  # (params, tracks, laps) -> (env, seeds): pretraining's closed-loop model selection
     eval_seeds: Callable  # (params, seed) -> the reset seed of each evaluation episode (None: go on)
     finetune_track: Callable  # params -> the reset seed of every fine-tuning lap (None: go on)
+    evaluates_every_lap: Callable  # params -> whether fine-tuning evaluates the mode after every lap
     record: Callable  # (env, info) -> tuple of floats per step
     summed_info: tuple[str, ...]
     summarise_trace: Callable  # (T, columns) rows of `record` -> {name: float} per lap
@@ -129,6 +130,7 @@ CARRACING = Task(
     selection=lambda p, tracks, laps: (carracing.make_carracing(renderer=p.env.renderer), list(tracks)),
     eval_seeds=lambda p, seed: list(p.env.eval_tracks),
     finetune_track=lambda p: p.env.finetune_track,
+    evaluates_every_lap=lambda p: p.env.eval_every_lap,
     record=carracing.trajectory_point,
     summed_info=("reward_standard", "centre_distance", "steering_shifted"),
     summarise_trace=carracing.trace_summary,
@@ -187,6 +189,7 @@ LINETRACKING = Task(
                                        _laps_from_start(0, laps)),
     eval_seeds=lambda p, seed: _laps_from_start(seed, p.linetracking.eval_laps),
     finetune_track=lambda p: None,
+    evaluates_every_lap=lambda p: False,  # its per-lap plot is of the fine-tuning laps themselves (the paper's)
     record=line_tracking.trajectory_point,
     summed_info=("intervention", "distance", "steering_shifted", "r_distance", "r_heading", "r_steer_rate", "r_speed"),
     summarise_trace=line_tracking.trace_summary,

@@ -65,6 +65,7 @@ def report_lap(trial: optuna.Trial, mlrun, lap_returns: list[float], seed: int, 
 def run_trial(trial: optuna.Trial, params: Params, values: dict, *, cell: str, seeds: list[int], checkpoints: Path,
               group: str) -> float:
     p, task = with_finetune(params, values), TASKS[SWEPT_TASK]
+    p = dataclasses.replace(p, env=dataclasses.replace(p.env, eval_every_lap=False))  # judged once, after its laps
     results = []
     with child_run(f"sweep:{trial.study.study_name}", group, f"trial-{trial.number}", flatten({"finetune": values}),
                    {"cell": cell, "trial": trial.number}) as mlrun:

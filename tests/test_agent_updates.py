@@ -103,6 +103,26 @@ def test_warmup_and_decay_schedules():
         Schedule(-1.0)
 
 
+def test_the_actors_adam_follows_the_mean_direction_of_its_last_steps():
+    """actor_b1 is Adam's β1 for the actor only: its steps are optax.adam's with that β1 (ascending, so on the
+    negated direction), here on a direction that flips sign every step."""
+    import optax
+
+    directions = [jnp.array([1.0, -2.0]) * (-1.0) ** t for t in range(50)]
+    for b1 in (0.9, 0.999):
+        agent, _ = make(AgentConfig(adam=True, actor_b1=b1, actor_lr=Schedule(1e-3)))
+        rule, reference = agent.rule_actor, optax.adam(1e-3, b1=b1, b2=0.999, eps=1e-8)
+        ours, state, ref, ref_state = jnp.zeros(2), rule.init(jnp.zeros(2)), jnp.zeros(2), reference.init(jnp.zeros(2))
+        for t, d in enumerate(directions):
+            ours, state, _ = rule.apply(ours, d, state, jnp.asarray(t))
+            update, ref_state = reference.update(-d, ref_state, ref)
+            ref = optax.apply_updates(ref, update)
+        np.testing.assert_allclose(ours, ref, rtol=1e-5, atol=1e-9)
+        assert agent.rule_critic.b1 == 0.9  # the critic keeps Adam's default
+    with pytest.raises(ValueError, match="actor_b1"):
+        AgentConfig(actor_b1=1.0)
+
+
 def test_agent_config_rejects_out_of_range_values():
     with pytest.raises(ValueError, match="lambda_actor"):
         AgentConfig(lambda_actor=1.5)

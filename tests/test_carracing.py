@@ -161,9 +161,22 @@ def test_pipeline_demos_pretrain_evaluate_finetune_resume(tmp_path):
     tuned_spec, tuned, tuned_meta = load_model(run / "actor.eqx", expect={"cell": "lru"})
     assert tuned_meta["laps"] == 3
 
+    # evaluated after every lap (the paper's line plot): the last lap's numbers are the saved actor's evaluation
+    every = tmp_path / "ft_eval"
+    finetune_cmd.main(["--checkpoint", str(ckpt), "--out", str(every), "--laps", "2", "--lap-steps", "25",
+                       "--actor-lr", "1e-4", "--critic-lr", "1e-3", "--eval-every-lap",
+                       "--set", "env.eval_tracks=[10001, 10002]", "--all-cores"])
+    laps = [json.loads(line) for line in (every / "laps.jsonl").read_text().splitlines()]
+    evaluate_cmd.main(["--checkpoint", str(every / "actor.eqx"), "--out", str(tmp_path / "every.json"),
+                       "--tracks", "10001", "10002", "--lap-steps", "25"])
+    after = json.loads((tmp_path / "every.json").read_text())
+    assert [len(lap["eval_returns"]) for lap in laps] == [2, 2] and laps[0]["eval_returns"] != laps[1]["eval_returns"]
+    assert laps[-1]["eval_returns"] == pytest.approx([e["return"] for e in after["episodes"]], rel=1e-6)
+    assert laps[-1]["eval_median_return"] == pytest.approx(after["median_return"], rel=1e-6)
+
     # the PPO baseline, killed in lap 2 and resumed, ends exactly where an uninterrupted run ends
     ppo_argv = ["--algo", "ppo", "--checkpoint", str(ckpt), "--laps", "3", "--lap-steps", "25", "--actor-lr", "1e-3",
-                "--critic-lr", "1e-3", "--chunk", "8", "--all-cores"]
+                "--critic-lr", "1e-3", "--chunk", "8", "--no-eval-every-lap", "--all-cores"]
     finetune_cmd.main(ppo_argv + ["--out", str(tmp_path / "ppo_straight")])
     steps[0] = 0
     with pytest.raises(KeyboardInterrupt):

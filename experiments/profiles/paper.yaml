@@ -29,6 +29,7 @@ env:
   finetune_track: 20000
   renderer: fast     # CarRacing: fast (rtrrl.envs.fast_carracing, byte-identical frames, ~3x faster steps) or stock (gymnasium)
   tile_shaping: false  # CarRacing learners (RTRRL, PPO) add potential-based shaping of the tile reward; returns stay the env's
+  eval_every_lap: true # fine-tuning evaluates the mode on eval_tracks after every lap: the paper's per-lap line plot
 finetune:         # the paper's RTRRL table
   laps: 10
   gamma: 0.99
@@ -43,6 +44,7 @@ finetune:         # the paper's RTRRL table
   penalty: 1.0e-5
   adam: false
   critic_adam: null   # Adam for the critic only (true/false); null: as adam
+  actor_b1: 0.9       # Adam's beta1 for the RTRRL actor: it follows the mean direction of the last ~1/(1-beta1) steps
   clip_norm: null
   feedback: random    # CT-RNN (RFLO) output error: random (feedback alignment) or readout (its Wᵀ)
   natural_score: false  # actor score scaled by sigma^2 per action dimension (natural gradient for mu)

@@ -200,6 +200,7 @@ def run_laps(
     summarise_trace: Callable | None = None,
     step_counter: Callable[[gym.Env], object] | None = None,
     on_lap: Callable[[dict], None] | None = None,
+    evaluate_lap: Callable[[object], dict] | None = None,
     progress: bool = True,
 ) -> list[dict]:
     """Fine-tune `model`'s actor with `algorithm` for `laps` laps (resuming from `folder`); returns all lap
@@ -208,15 +209,21 @@ def run_laps(
 
     `step_counter(env)` returns an object with a `total_steps` attribute to restore on resume (the steering
     shift counts steps across laps); `on_lap(summary)` is called after each lap is checkpointed.
+    `evaluate_lap(actor)` adds its numbers to each lap's summary (e.g. the mode's returns on the evaluation
+    tracks after the lap), before the lap is checkpointed.
     """
     run = LapRun(folder, laps, env=env, step_counter=step_counter, desc=f"{algorithm.stage} {spec.cell}",
                  on_lap=on_lap, progress=progress, summarise_trace=summarise_trace)
     driver = algorithm.driver(spec, model, seed, run.buffers)
     first = seed if track_seed is None else track_seed
+
+    def lap_done(i, summary, log):
+        extra = evaluate_lap(driver.actor) if evaluate_lap is not None else {}
+        run.lap_done({**summary, **extra}, log.trace, driver.buffers)
+
     if run.remaining > 0:
         run_episodes(env, driver, lambda i: first if i == 0 else track_seed, episodes=run.remaining,
-                     summed_info=summed_info, record=record,
-                     on_episode=lambda i, summary, log: run.lap_done(summary, log.trace, driver.buffers))
+                     summed_info=summed_info, record=record, on_episode=lap_done)
     return run.finish(spec, model, driver.actor, {"stage": algorithm.stage, "seed": seed})
 
 

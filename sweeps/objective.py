@@ -1,6 +1,9 @@
 """The sweep objective: fine-tune pretrained CarRacing policies with a trial's hyperparameters, then evaluate.
 
-value = mean over `seeds_per_trial` seeds of the median evaluation return after fine-tuning. Each lap writes
+value = the median evaluation return after fine-tuning over all evaluation episodes (tracks) of the trial's
+`seeds_per_trial` seeds: the statistic the paper reports (5 seeds × 3 tracks), robust to one seed's crash
+(the mean of per-seed medians moved by ≈ 500 when one seed crashed on two tracks). Each episode's return is
+kept, per seed, in the trial's user attribute `eval_returns` and in MLflow. Each lap writes
 its MLflow metric at once, so a killed trial's run keeps the laps it finished. Each lap in which the actor
 learns (from `first_learning_lap` on) reports the running mean of those laps' returns as an intermediate value
 for pruning: the laps before it are the clone's, the same in every trial, so pruning on them is pruning on noise. A run that diverges (non-finite returns, or the agent's
@@ -66,7 +69,7 @@ def run_trial(trial: optuna.Trial, params: Params, values: dict, *, cell: str, s
               group: str) -> float:
     p, task = with_finetune(params, values), TASKS[SWEPT_TASK]
     p = dataclasses.replace(p, env=dataclasses.replace(p.env, eval_every_lap=False))  # judged once, after its laps
-    results = []
+    returns: dict[str, list[float]] = {}
     with child_run(f"sweep:{trial.study.study_name}", group, f"trial-{trial.number}", flatten({"finetune": values}),
                    {"cell": cell, "trial": trial.number}) as mlrun:
         lap_returns: list[float] = []
@@ -80,8 +83,11 @@ def run_trial(trial: optuna.Trial, params: Params, values: dict, *, cell: str, s
                     raise Diverged(f"trial {trial.number}, seed {seed}: {err}") from err
                 evaluation = run_evaluate(p, task, cell, seed, checkpoint=Path(folder) / "actor.eqx",
                                           out=Path(folder) / "evaluation.json")
-            results.append(evaluation["median_return"])
-        value = float(np.mean(results))
+            returns[str(seed)] = [e["return"] for e in evaluation["episodes"]]
+            for track, ret in enumerate(returns[str(seed)]):
+                mlrun.log_metrics({f"seed{seed}.eval_return": ret}, step=track)
+            trial.set_user_attr("eval_returns", returns)
+        value = float(np.median([r for rs in returns.values() for r in rs]))
         if not math.isfinite(value):
             raise Diverged(f"trial {trial.number}: objective {value}")
         mlrun.log_metrics({"objective": value})

@@ -14,6 +14,7 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
 import optuna
 import pytest
 from optuna.storages.journal import JournalFileBackend
@@ -62,7 +63,10 @@ def test_bayes_sweep_with_two_workers_on_one_journal(tmp_path, checkpoints):
     journal = tmp_path / "bayes.journal"
     out = run_bayes(tmp_path, checkpoints, str(journal), "journal-test")
     assert out.count("COMPLETE") == 3
-    assert_complete_study(optuna.storages.JournalStorage(JournalFileBackend(str(journal))), "journal-test", 3)
+    study = assert_complete_study(optuna.storages.JournalStorage(JournalFileBackend(str(journal))), "journal-test", 3)
+    for trial in study.trials:  # the value is the median over every evaluation episode of every seed
+        episodes = [r for rs in trial.user_attrs["eval_returns"].values() for r in rs]
+        assert trial.value == pytest.approx(float(np.median(episodes))) and len(episodes) >= 1
 
     from rtrrl.config import load_params
 

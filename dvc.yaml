@@ -200,12 +200,15 @@ stages:
 
   report:
     cmd: python reports/make_report.py
-    deps: [reports/make_report.py, metrics, runs, checkpoints, data/carracing/demos, data/linetracking/demos]
+    deps: [reports/make_report.py, reports/hyperparameters.py, sweeps/studies, metrics, runs, checkpoints,
+           data/carracing/demos, data/linetracking/demos]
     params: [cells, seeds, linetracking.cells]
     outs:
       - reports/carracing:
           cache: false
       - reports/linetracking:
+          cache: false
+      - reports/sweeps:
           cache: false
       - reports/report.md:
           cache: false

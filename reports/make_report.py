@@ -33,6 +33,8 @@ from rtrrl.logs.laps import segment_laps  # noqa: E402
 from rtrrl.logs.reader import read_run_log  # noqa: E402
 from rtrrl.tasks import TASKS, Task  # noqa: E402
 
+from hyperparameters import hyperparameter_lines  # noqa: E402
+
 
 @dataclass(frozen=True)
 class Section:
@@ -471,7 +473,7 @@ def main(argv=None):
         sys.exit(f"error: {err}")
     sections = [task_figures(t, args.out, p) for t in sections_of(p)]
     group = hashlib.sha256(args.params.read_bytes()).hexdigest()[:12]
-    page = markdown(p, group, sections)
+    page = markdown(p, group, sections) + "\n" + "\n".join(hyperparameter_lines(p.finetune, args.out / "sweeps"))
     (args.out / "report.md").write_text(page)
     (args.out / "report.html").write_text(html_page(page))
     count = sum(len(list((args.out / t.name).glob("*.png"))) for t in TASKS.values())

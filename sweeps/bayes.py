@@ -21,14 +21,19 @@ import optuna
 from objective import Diverged
 
 
+#: The search space (the paper's Bayesian table): [low, high] log-uniform, or a list of choices.
+SPACE = {
+    "actor_lr": {"log_uniform": [1e-7, 1e-4]},
+    "critic_lr": {"log_uniform": [1e-5, 1e-2]},
+    "penalty": {"choices": [0.0, 1e-2, 1e-5]},
+    "warmup_steps": {"choices": [0, 1000, 3000]},
+    "decay": {"choices": ["constant", "linear", "cosine", "exponential"]},
+}
+
+
 def suggest(trial: optuna.Trial) -> dict:
-    return {
-        "actor_lr": trial.suggest_float("actor_lr", 1e-7, 1e-4, log=True),
-        "critic_lr": trial.suggest_float("critic_lr", 1e-5, 1e-2, log=True),
-        "penalty": trial.suggest_categorical("penalty", [0.0, 1e-2, 1e-5]),
-        "warmup_steps": trial.suggest_categorical("warmup_steps", [0, 1000, 3000]),
-        "decay": trial.suggest_categorical("decay", ["constant", "linear", "cosine", "exponential"]),
-    }
+    return {name: trial.suggest_float(name, *dist["log_uniform"], log=True) if "log_uniform" in dist
+            else trial.suggest_categorical(name, dist["choices"]) for name, dist in SPACE.items()}
 
 
 def open_study(args, seed: int | None = None) -> optuna.Study:
@@ -58,11 +63,12 @@ def main(argv=None):
     driver.check_checkpoints(args, params)
     args.study_name = args.study_name or f"bayes-{args.cell}-{args.profile or 'params'}"
     study = open_study(args)
+    driver.describe(study, "bayes", args, SPACE)
     driver.fail_dead_workers(study)  # a study whose sweep was killed
     print(f"study {args.study_name}: {driver.finished_trials(study)} trials finished, {remaining(args, study)} to "
           f"run with {args.workers} worker(s), {len(driver.trial_seeds(args, params))} seed(s) per trial")
     driver.run_workers(worker, args, open_study, functools.partial(remaining, args))
-    driver.write_best(open_study(args), args.best_out)
+    driver.finish(open_study(args), args)
 
 
 if __name__ == "__main__":

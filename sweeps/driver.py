@@ -58,6 +58,8 @@ def parser(description: str) -> argparse.ArgumentParser:
     p.add_argument("--checkpoints", type=Path, default=CHECKPOINTS,
                    help="pretrained models, as the pipeline's pretrain stage writes them")
     p.add_argument("--best-out", type=Path, default=None, help="YAML of the best parameters (a profile)")
+    p.add_argument("--publish-dir", type=Path, default=None,
+                   help="where the study's committed files go (sweeps/publish.py); default sweeps/studies/")
     return p
 
 
@@ -217,6 +219,24 @@ def print_trial(study, trial):
     best = "" if trial.state != TrialState.COMPLETE else f"  (best {study.best_value:.2f})"
     print(f"[{study.study_name}] trial {trial.number}: {trial.state.name} value {value} {trial.params}{best}",
           flush=True)
+
+
+def describe(study, kind: str, args, space: dict):
+    """What sweeps/publish.py needs to know of a study, as its user attributes (set when a sweep starts)."""
+    for key, value in {"kind": kind, "cell": args.cell, "profile": args.profile, "space": space,
+                       "seeds_per_trial": args.seeds_per_trial}.items():
+        study.set_user_attr(key, value)
+
+
+def finish(study, args):
+    """At a sweep's end: the best parameters (`write_best`) and the study's committed files (sweeps/publish.py)."""
+    from publish import STUDIES, publish
+
+    write_best(study, args.best_out)
+    meta = study.user_attrs
+    folder = publish(study, meta["kind"], meta["cell"], meta["profile"], meta["space"],
+                     (args.publish_dir or STUDIES) / study.study_name)
+    print(f"study files: {folder}/")
 
 
 def write_best(study, path: Path | None) -> Path | None:

@@ -105,12 +105,14 @@ def main(argv=None):
     driver.check_checkpoints(args, params)
     args.study_name = args.study_name or f"grid-{'full' if args.full else 'ofat'}-{args.cell}-{args.profile or 'params'}"
     study = open_study(args)
-    driver.fail_dead_workers(study)  # a study whose sweep was killed: its points are queued again
     baseline = baseline_of(params)
+    driver.describe(study, "grid", args, {name: {"choices": values} for name, values in grid_with(baseline).items()}
+                    | {"baseline": baseline, "full": args.full})
+    driver.fail_dead_workers(study)  # a study whose sweep was killed: its points are queued again
     done = enqueue_todo(study, points(grid_with(baseline), baseline, args.full))
     print(f"study {args.study_name}: {done} points done, {waiting(study)} queued, {args.workers} worker(s)")
     driver.run_workers(worker, args, open_study, waiting)
-    driver.write_best(open_study(args), args.best_out)
+    driver.finish(open_study(args), args)
 
 
 if __name__ == "__main__":

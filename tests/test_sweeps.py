@@ -4,6 +4,7 @@ trial fails and is retried (also the only worker, and up to the retry limit), a 
 each point once, and missing checkpoints that stop a sweep before any worker starts."""
 
 import argparse
+import json
 import os
 import shutil
 import signal
@@ -44,7 +45,7 @@ def sweep_env(tmp_path):
 def run_bayes(tmp_path, checkpoints, storage, name, trials=3, workers=2):
     cmd = [sys.executable, str(ROOT / "sweeps/bayes.py"), "--trials", str(trials), "--profile", "smoke",
            "--workers", str(workers), "--checkpoints", str(checkpoints), "--storage", storage, "--study-name", name,
-           "--best-out", str(tmp_path / f"{name}_best.yaml")]
+           "--best-out", str(tmp_path / f"{name}_best.yaml"), "--publish-dir", str(tmp_path / "studies")]
     result = subprocess.run(cmd, env=sweep_env(tmp_path), capture_output=True, text=True, timeout=900)
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
     return result.stdout
@@ -72,6 +73,22 @@ def test_bayes_sweep_with_two_workers_on_one_journal(tmp_path, checkpoints):
 
     best = load_params(ROOT / "params.yaml", tmp_path / "journal-test_best.yaml")  # a valid profile
     assert 1e-7 <= best.finetune.actor_lr <= 1e-4
+    published = tmp_path / "studies/journal-test"  # the files a sweep commits: summary, profile, journal
+    summary = json.loads((published / "summary.json").read_text())
+    assert summary["kind"] == "bayes" and summary["states"] == {"COMPLETE": 3} and summary["wall_seconds"] > 0
+    assert summary["space"]["actor_lr"] == {"log_uniform": [1e-7, 1e-4]} and len(summary["trials"]) == 3
+    assert summary["best"]["value"] == max(t.value for t in study.trials)
+    assert load_params(ROOT / "params.yaml", published / "best.yaml").finetune.actor_lr == summary["best"]["params"]["actor_lr"]
+    copied = optuna.load_study(study_name="journal-test", storage=optuna.storages.JournalStorage(
+        JournalFileBackend(str(published / "study.journal"))))
+    assert [t.value for t in copied.trials] == [t.value for t in study.trials]
+    sys.path.insert(0, str(ROOT / "reports"))
+    from hyperparameters import hyperparameter_lines  # the report's tables read the published files
+
+    page = "\n".join(hyperparameter_lines(best.finetune, tmp_path / "figures", folder=tmp_path / "studies"))
+    row = next(line for line in page.splitlines() if line.startswith("| actor learning rate α_A | [1e-7, 1e-4]"))
+    assert row.endswith(f"| {summary['best']['params']['actor_lr']:.3g} |") and "No grid study published yet" in page
+    assert ("sweeps/journal-test_importance.png" in page) == (tmp_path / "figures/journal-test_importance.png").exists()
 
     import mlflow
 
@@ -293,7 +310,7 @@ def test_a_sweep_worker_killed_mid_trial(tmp_path, checkpoints):
     journal = tmp_path / "killed.journal"
     cmd = [sys.executable, str(ROOT / "sweeps/bayes.py"), "--trials", "3", "--profile", "smoke", "--workers", "2",
            "--checkpoints", str(checkpoints), "--storage", str(journal), "--study-name", "killed",
-           "--best-out", str(tmp_path / "best.yaml")]
+           "--best-out", str(tmp_path / "best.yaml"), "--publish-dir", str(tmp_path / "studies")]
     sweep = subprocess.Popen(cmd, env=sweep_env(tmp_path), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     killed = None
     while killed is None and sweep.poll() is None:

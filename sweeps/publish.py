@@ -1,0 +1,120 @@
+"""A study's results as committed files: sweeps/studies/STUDY/{summary.json, best.yaml, importance.png, study.journal}.
+
+    python sweeps/publish.py --study-name bayes-lrcssm-capped_shaped      # also what every sweep does at its end
+
+summary.json holds what the report's hyperparameter tables need: the study's kind (grid or bayes), cell,
+profile, its trials (number, state, params, value, the seeds' evaluation returns, start and end), the wall
+time from the first trial's start to the last one's end, the best trial, and Optuna's parameter importances
+(fANOVA, over the completed trials). best.yaml is the best trial's parameters as a profile
+(`python experiments/profile.py sweeps/studies/STUDY/best.yaml`); importance.png is Optuna's importance plot;
+study.journal a copy of the study (Optuna's journal format, whatever storage the sweep used).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+from pathlib import Path
+
+import optuna
+from optuna.trial import TrialState
+
+STUDIES = Path(__file__).resolve().parent / "studies"
+
+
+def trial_row(trial) -> dict:
+    stamp = lambda t: None if t is None else t.isoformat(timespec="seconds")
+    return {"number": trial.number, "state": trial.state.name, "params": trial.params, "value": trial.value,
+            "eval_returns": trial.user_attrs.get("eval_returns"), "start": stamp(trial.datetime_start),
+            "end": stamp(trial.datetime_complete)}
+
+
+def importances(study) -> dict[str, float]:
+    """fANOVA importances over the completed trials; {} where Optuna cannot compute them (< 2 trials, or one
+    value for every parameter)."""
+    try:
+        return {k: float(v) for k, v in optuna.importance.get_param_importances(study).items()}
+    except (RuntimeError, ValueError, ZeroDivisionError):
+        return {}
+
+
+def summary(study, kind: str, cell: str, profile: str | None, space: dict) -> dict:
+    trials = study.get_trials(deepcopy=False)
+    done = [t for t in trials if t.datetime_start and t.datetime_complete]
+    complete = [t for t in trials if t.state == TrialState.COMPLETE]
+    best = max(complete, key=lambda t: t.value) if complete else None
+    wall = (max(t.datetime_complete for t in done) - min(t.datetime_start for t in done)).total_seconds() if done else 0.0
+    states = {s.name: sum(t.state == s for t in trials) for s in TrialState if any(t.state == s for t in trials)}
+    return {"study": study.study_name, "kind": kind, "cell": cell, "profile": profile, "space": space,
+            "states": states, "wall_seconds": wall, "best": None if best is None else trial_row(best),
+            "importances": importances(study) if len(complete) >= 2 else {}, "trials": [trial_row(t) for t in trials]}
+
+
+def importance_figure(study, path: Path) -> bool:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from optuna.exceptions import ExperimentalWarning
+    import warnings
+
+    warnings.filterwarnings("ignore", category=ExperimentalWarning)
+    try:
+        ax = optuna.visualization.matplotlib.plot_param_importances(study)
+    except (RuntimeError, ValueError, ZeroDivisionError):
+        return False
+    ax.figure.set_size_inches(6, 3.5)
+    ax.figure.tight_layout()
+    ax.figure.savefig(path, dpi=120)
+    plt.close(ax.figure)
+    return True
+
+
+def copy_to_journal(study, path: Path):
+    """The study, trial by trial, into a fresh journal file at `path` (whatever storage it lives in)."""
+    from optuna.storages.journal import JournalFileBackend
+
+    path.unlink(missing_ok=True)
+    optuna.copy_study(from_study_name=study.study_name, from_storage=study._storage,
+                      to_storage=optuna.storages.JournalStorage(JournalFileBackend(str(path))))
+
+
+def publish(study, kind: str, cell: str, profile: str | None, space: dict, folder: Path | None = None) -> Path:
+    """Write the study's files into `folder` (default sweeps/studies/STUDY/); returns the folder."""
+    import yaml
+
+    folder = Path(folder or STUDIES / study.study_name)
+    folder.mkdir(parents=True, exist_ok=True)
+    data = summary(study, kind, cell, profile, space)
+    (folder / "summary.json").write_text(json.dumps(data, indent=1))
+    if data["best"] is not None:
+        best = data["best"]
+        header = (f"# Best trial {best['number']} of study '{study.study_name}' (objective {best['value']:.3f}, "
+                  f"on top of profile {profile or 'params.yaml'}).\n"
+                  f"# Use it as a profile: python experiments/profile.py {folder / 'best.yaml'}\n")
+        (folder / "best.yaml").write_text(header + yaml.safe_dump({"finetune": dict(best["params"])}, sort_keys=True))
+    if data["importances"]:
+        importance_figure(study, folder / "importance.png")
+    copy_to_journal(study, folder / "study.journal")
+    return folder
+
+
+def main(argv=None):
+    import driver
+
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--study-name", required=True)
+    parser.add_argument("--storage", default=None, help="RDB URL or a .journal file; default: sweeps/results/STUDY.journal")
+    parser.add_argument("--out", type=Path, default=None, help="default: sweeps/studies/STUDY/")
+    args = parser.parse_args(argv)
+    study = optuna.load_study(study_name=args.study_name, storage=driver.storage(args.storage, args.study_name))
+    meta = study.user_attrs
+    if "kind" not in meta:
+        raise SystemExit(f"error: study {args.study_name} was not started by sweeps/grid.py or sweeps/bayes.py")
+    folder = publish(study, meta["kind"], meta["cell"], meta["profile"], meta["space"], args.out)
+    print(f"wrote {folder}/")
+
+
+if __name__ == "__main__":
+    main()

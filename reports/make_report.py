@@ -200,25 +200,58 @@ def figure_diagnostics(t: Section, out: Path, stage: str = "finetune"):
     plt.close(fig)
 
 
-def figure_trajectories(t: Section, out: Path):
-    cell, seed = t.cells[-1], t.seeds[0]
-    path = t.task.outputs.run("finetune", cell, seed) / "laps.npz"
-    if not path.exists():
-        return
-    with np.load(path) as data:
-        laps = [data[k] for k in sorted(data.files)]
+def draw_trace(ax, trace: np.ndarray, color, label: str, interventions: bool):
+    """One lap: the path, red where it was off (column 2 < 0.5), black crosses at interventions (column 3)."""
+    ax.plot(trace[:, 0], trace[:, 1], color=color, lw=1, label=label)
+    off = trace[:, 2] < 0.5
+    ax.scatter(trace[off, 0], trace[off, 1], color="red", s=3)
+    if interventions:
+        hit = trace[:, 3] > 0.5
+        ax.scatter(trace[hit, 0], trace[hit, 1], color="black", marker="x", s=30, zorder=3)
+
+
+def figure_trajectories(t: Section, out: Path, laps_shown: int = 5) -> str | None:
+    """The first `laps_shown` fine-tuning laps of the initially poorest run of the last cell (the paper: "an
+    originally suboptimal policy"); returns the run folder it drew."""
+    cell = t.cells[-1]
+    runs = [(laps[0]["return"], s) for s in t.seeds if (laps := t.laps("finetune", cell, s))]
+    if not runs:
+        return None
+    seed = min(runs)[1]
+    folder = t.task.outputs.run("finetune", cell, seed)
+    with np.load(folder / "laps.npz") as data:
+        laps = [data[k] for k in sorted(data.files)][:laps_shown]
     fig, ax = plt.subplots(figsize=(5, 5))
-    colors = plt.cm.viridis(np.linspace(0, 1, len(laps)))
-    for i, (trace, color) in enumerate(zip(laps, colors)):
-        ax.plot(trace[:, 0], trace[:, 1], color=color, lw=1, label=f"lap {i}")
-        off = trace[:, 2] < 0.5
-        ax.scatter(trace[off, 0], trace[off, 1], color="red", s=3)
-    off = t.task.labels.off_trace
-    ax.set(title=f"Fine-tuning laps ({cell}, seed {seed}); red: {off}", aspect="equal")
+    for i, (trace, color) in enumerate(zip(laps, plt.cm.viridis(np.linspace(0, 1, len(laps))))):
+        draw_trace(ax, trace, color, f"lap {i}", "intervention" in t.task.summed_info)
+    ax.set(title=f"First {len(laps)} fine-tuning laps ({cell}, seed {seed}); red: {t.task.labels.off_trace}",
+           aspect="equal")
     ax.legend(fontsize=6)
     fig.tight_layout()
     fig.savefig(out / "finetune_trajectories.png", dpi=120)
     plt.close(fig)
+    return str(folder)
+
+
+def figure_eval_trajectories(t: Section, out: Path, cell: str, seed: int) -> list[str]:
+    """The evaluation episodes of (cell, seed) before and after fine-tuning, side by side (interventions marked
+    where the task has them); returns the files it drew."""
+    files = [t.task.outputs.run(f"eval_{model}", cell, seed, ".npz") for model in ("pretrained", "finetuned")]
+    if not all(f.exists() for f in files):
+        return []
+    fig, axes = plt.subplots(1, 2, figsize=(9, 4.5), sharex=True, sharey=True)
+    for ax, path, title in zip(axes, files, ("pretrained", "fine-tuned")):
+        with np.load(path) as data:
+            episodes = [data[k] for k in sorted(data.files)]
+        for i, (trace, color) in enumerate(zip(episodes, plt.cm.viridis(np.linspace(0, 1, len(episodes))))):
+            draw_trace(ax, trace, color, f"{t.task.labels.episodes[:-1]} {i}", "intervention" in t.task.summed_info)
+        ax.set(title=f"{title} ({cell}, seed {seed})", aspect="equal")
+        ax.legend(fontsize=6)
+    fig.suptitle(f"Evaluation; red: {t.task.labels.off_trace}" + ("; ×: intervention" if "intervention" in t.task.summed_info else ""))
+    fig.tight_layout()
+    fig.savefig(out / "eval_trajectories.png", dpi=120)
+    plt.close(fig)
+    return [str(f) for f in files]
 
 
 def shift_table(t: Section, stage: str = "shift") -> list[dict]:
@@ -396,6 +429,9 @@ def markdown(p, group: str, sections: list[dict]) -> str:
     lines += ["Per-lap diagnostics (laps.jsonl; the same keys are in each run's MLflow metrics):", "",
               "![diagnostics](carracing/finetune_diagnostics.png)", "",
               "![trajectories](carracing/finetune_trajectories.png)", "",
+              f"Data: `{cr['trajectories']}/laps.npz`.", "",
+              "![evaluation trajectories](carracing/eval_trajectories.png)", "",
+              f"Data: {', '.join(f'`{f}`' for f in cr['eval_trajectories']) or '—'}.", "",
               "### Distribution shift (steering offset)", "",
               f"δ_s = {p.shift.delta} after N_s = {p.shift.after_steps} steps. Initial: last un-shifted lap; first after "
               "shift: first fully shifted lap; best: the best fully shifted lap; medians over seeds.", ""]
@@ -434,6 +470,10 @@ def markdown(p, group: str, sections: list[dict]) -> str:
               "![laps](linetracking/finetune_laps.png)", "", "![interventions](linetracking/finetune_intervention.png)", "",
               "![diagnostics](linetracking/finetune_diagnostics.png)", "",
               "![trajectories](linetracking/finetune_trajectories.png)", "",
+              f"Data: `{lt['trajectories']}/laps.npz`.", "",
+              "Evaluation laps with and without fine-tuning (× marks an operator intervention):", "",
+              "![evaluation trajectories](linetracking/eval_trajectories.png)", "",
+              f"Data: {', '.join(f'`{f}`' for f in lt['eval_trajectories']) or '—'}.", "",
               f"Lap tables segmented from the MCAP run logs (seed {p.seeds[0]}; `python -m rtrrl.logs.laps FILE`):", ""]
     for cell, laps in lt["mcap"].items():
         lines += [f"**{cell}**", "", "| log | lap | duration [s] | reward | interventions | mean dist [m] | max dist [m] | complete |",
@@ -460,9 +500,9 @@ def task_figures(t: Section, out: Path, p) -> dict:
     if t.task.evaluates_every_lap(p):
         figure_eval_per_lap(t, figures, "finetune", f"Evaluation after each RTRRL lap ({t.title})")
     figure_diagnostics(t, figures)
-    figure_trajectories(t, figures)
+    section = {"outputs": t, "before": before, "after": after, "trajectories": figure_trajectories(t, figures),
+               "eval_trajectories": figure_eval_trajectories(t, figures, t.cells[-1], t.seeds[0])}
     figure_autoencoder(t, figures)
-    section = {"outputs": t, "before": before, "after": after}
     if "intervention" in t.task.summed_info:
         figure_finetune(t, figures, "finetune", "Interventions per lap", key="intervention", ylabel="interventions")
         section |= {"interventions_before": eval_values(t, "pretrained", "interventions"),

@@ -39,7 +39,8 @@ def test_smoke_pipeline_with_dvc_repro_in_a_clone(tmp_path):
 
     report = (clone / "reports/report.md").read_text()
     for figure in ["pretrain_val_loss", "eval_boxplot", "finetune_laps", "finetune_eval_laps", "finetune_diagnostics",
-                   "finetune_trajectories", "shift_laps", "ppo_laps", "ppo_eval_laps", "autoencoder", "actions"]:
+                   "finetune_trajectories", "eval_trajectories", "shift_laps", "ppo_laps", "ppo_eval_laps", "autoencoder",
+                   "actions"]:
         assert (clone / f"reports/carracing/{figure}.png").stat().st_size > 1000, figure
         assert f"carracing/{figure}.png" in report
     assert "| lru |" in report
@@ -48,7 +49,7 @@ def test_smoke_pipeline_with_dvc_repro_in_a_clone(tmp_path):
     summary = [line for line in report.splitlines() if line.startswith(("| RTRRL, ", "| PPO, "))]
     assert len(summary) == 6 and "| RTRRL, lrcssm | 775.4 ± 58.9 |" in report and "—" not in "".join(summary)
     for figure in ["pretrain_val_loss", "eval_boxplot", "finetune_laps", "finetune_intervention", "finetune_diagnostics",
-                   "finetune_trajectories", "shift_laps", "shift_sun_laps", "autoencoder", "actions"]:
+                   "finetune_trajectories", "eval_trajectories", "shift_laps", "shift_sun_laps", "autoencoder", "actions"]:
         assert (clone / f"reports/linetracking/{figure}.png").stat().st_size > 1000, figure
         assert f"linetracking/{figure}.png" in report
     assert "**lrcssm**" in report and "| log.mcap | 0 |" in report  # a lap table read from the MCAP log

@@ -45,6 +45,7 @@ finetune:         # the paper's RTRRL table
   adam: false
   critic_adam: null   # Adam for the critic only (true/false); null: as adam
   actor_b1: 0.9       # Adam's beta1 for the RTRRL actor: it follows the mean direction of the last ~1/(1-beta1) steps
+  critic_init: fresh  # the critic's cell: fresh (random, the paper's) or actor (a copy of the pretrained actor's cell)
   clip_norm: null
   feedback: random    # CT-RNN (RFLO) output error: random (feedback alignment) or readout (its Wᵀ)
   natural_score: false  # actor score scaled by sigma^2 per action dimension (natural gradient for mu)

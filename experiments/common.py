@@ -41,6 +41,8 @@ FINETUNE_FLAGS = [
          "unset: as --adam"),
     Flag("--actor-b1", "finetune.actor_b1", "Adam's β1 for the RTRRL actor: its steps follow the mean direction of "
          "the last ≈ 1/(1 − β1) steps"),
+    Flag("--critic-init", "finetune.critic_init", "the critic's cell: fresh (random), or actor (a copy of the "
+         "pretrained actor's cell, readout v̂ ≡ 0)"),
     Flag("--clip-norm", "finetune.clip_norm", "global-norm clip of the ascent direction"),
     Flag("--feedback", "finetune.feedback", "CT-RNN (RFLO): the output error through a fixed random B (feedback "
          "alignment) or the readout's Wᵀ"),

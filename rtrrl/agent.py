@@ -29,6 +29,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -62,6 +63,7 @@ class AgentConfig:
     adam: bool = False
     critic_adam: bool | None = None  # Adam for the critic only; None: as `adam`
     actor_b1: float = 0.9  # Adam's β1 for the actor: its steps follow the mean direction of the last ≈ 1/(1 − β1) steps
+    critic_init: str = "fresh"  # the critic's cell: "fresh" (random), or "actor": a copy of the pretrained actor's cell
     clip_norm: float | None = None
     feedback: str = "random"  # RFLO cells get the output error through "random" B or the "readout"'s Wᵀ
     discount_accumulator: bool = False  # the original RTRRL code's I ← γ I on the actor's step size
@@ -82,6 +84,8 @@ class AgentConfig:
                 raise ValueError(f"{name} must be ≥ 0, got {getattr(self, name)}")
         if self.feedback not in ("random", "readout"):
             raise ValueError(f"feedback must be 'random' or 'readout', got {self.feedback!r}")
+        if self.critic_init not in ("fresh", "actor"):
+            raise ValueError(f"critic_init must be 'fresh' or 'actor', got {self.critic_init!r}")
         FiniteGuard(self.max_skips)  # raises for max_skips < 1
         if self.sigma_max is not None and not self.sigma_max > 0.0:
             raise ValueError(f"sigma_max must be > 0, got {self.sigma_max}")
@@ -226,14 +230,20 @@ class Agent:
         return build_network(self.cell, self.obs_size, self.hidden_size, 2 * self.policy.action_size, key,
                              self.cell_options, dtype)
 
-    def new_critic(self, key, dtype=jnp.float32) -> RecurrentNet:
-        return build_network(self.cell, self.obs_size, self.hidden_size, 1, key, self.cell_options, dtype)
+    def new_critic(self, key, dtype=jnp.float32, actor: RecurrentNet | None = None) -> RecurrentNet:
+        """A fresh critic; with `actor` (config `critic_init="actor"`), its cell is a copy of the actor's (the
+        features the clone drives by) and its readout starts at v̂ ≡ 0. Its own network all the same."""
+        critic = build_network(self.cell, self.obs_size, self.hidden_size, 1, key, self.cell_options, dtype)
+        if actor is None:
+            return critic
+        zero = lambda r: eqx.tree_at(lambda l: (l.weight, l.bias), r, (jnp.zeros_like(r.weight), jnp.zeros_like(r.bias)))
+        return eqx.tree_at(lambda n: (n.cell, n.readout), critic, (actor.cell, zero(critic.readout)))
 
     def init(self, key, actor: RecurrentNet | None = None, dtype=jnp.float32) -> AgentState:
         """A fresh agent state; `actor` is a pretrained actor to fine-tune (θ_pre = its parameters)."""
         k_actor, k_critic, k_fa, k_fc, k_run = jax.random.split(key, 5)
         actor = actor if actor is not None else self.new_actor(k_actor, dtype)
-        critic = self.new_critic(k_critic, dtype)
+        critic = self.new_critic(k_critic, dtype, actor if self.config.critic_init == "actor" else None)
         blank = lambda net: Recurrent(
             net.cell.init_state(), net.cell.init_traces(), jnp.zeros(self.obs_size, dtype), jnp.zeros(net.out_size, dtype)
         )

@@ -97,6 +97,7 @@ class FinetuneConfig:
     adam: bool = _RTRRL.adam
     critic_adam: bool | None = _RTRRL.critic_adam  # None: as `adam`
     actor_b1: float = num(_RTRRL.actor_b1, ge=0, le=0.9999)  # Adam's β1 for the actor (RTRRL)
+    critic_init: Literal["fresh", "actor"] = _RTRRL.critic_init  # the critic's cell: random, or the pretrained actor's
     clip_norm: float | None = _RTRRL.clip_norm
     feedback: Literal["random", "readout"] = _RTRRL.feedback  # how CT-RNN (RFLO) receives the output error
     natural_score: bool = _RTRRL.natural_score  # the actor's score ∂log π/∂z scaled by σ² (the Gaussian's natural gradient)
@@ -110,7 +111,7 @@ class FinetuneConfig:
             actor_lr=Schedule(self.actor_lr, self.warmup_steps, self.decay, self.decay_steps,
                               delay_steps=self.delay_steps),
             critic_lr=Schedule(self.critic_lr), entropy=self.entropy, penalty=self.penalty, adam=self.adam,
-            critic_adam=self.critic_adam, actor_b1=self.actor_b1, clip_norm=self.clip_norm, feedback=self.feedback,
+            critic_adam=self.critic_adam, actor_b1=self.actor_b1, critic_init=self.critic_init, clip_norm=self.clip_norm, feedback=self.feedback,
             natural_score=self.natural_score, actor_bound=self.actor_bound, critic_bound=self.critic_bound,
             sigma_max=self.sigma_max,
         )

@@ -265,3 +265,24 @@ def test_sigma_max_caps_the_behaviour_policy_that_samples_and_learns():
     assert max(named["sigma_0"], named["sigma_1"]) <= 0.1 + 1e-6
     with pytest.raises(ValueError, match="sigma_max"):
         AgentConfig(sigma_max=0.0)
+
+
+def test_a_critic_started_from_the_actor_has_its_cell_and_values_zero_until_it_learns():
+    """critic_init="actor": the critic's cell is a copy of the pretrained actor's (its own parameters from then
+    on) and its readout is 0, so v̂ ≡ 0 on the first step; "fresh" keeps a random cell."""
+    pretrained = make(AgentConfig())[1].actor
+    for init, same in (("actor", True), ("fresh", False)):
+        agent = Agent.create(3, [-1.0, 0.0], [1.0, 1.0], cell="lru", hidden_size=8,
+                             config=AgentConfig(critic_init=init, critic_lr=Schedule(1e-2), adam=True))
+        s = agent.init(jax.random.PRNGKey(1), actor=pretrained)
+        cells_equal = all(np.array_equal(a, b) for a, b in zip(jax.tree.leaves(s.critic.cell), jax.tree.leaves(pretrained.cell)))
+        assert cells_equal == same
+        if init == "actor":
+            s, _ = agent.begin(s, jnp.ones(3))
+            assert float(s.critic_rec.z[0]) == 0.0
+            for _ in range(5):
+                s, _, _ = agent.step(s, jnp.ones(3), 1.0, F, F, jnp.ones(3))
+            assert float(jnp.abs(s.critic.readout.weight).sum()) > 0  # it learns like any critic
+            assert all(np.array_equal(a, b) for a, b in zip(jax.tree.leaves(s.actor_pre.cell), jax.tree.leaves(pretrained.cell)))
+    with pytest.raises(ValueError, match="critic_init"):
+        AgentConfig(critic_init="demos")

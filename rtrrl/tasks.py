@@ -113,7 +113,10 @@ def _carracing_env(p: "Params", *, shift=None, sun=False, log=None, run=None):
 
 
 def _carracing_episode_row(result: dict) -> dict:
-    return {"return_standard": result["info"].get("reward_standard", 0.0)}
+    """The standard return, and the mean distance from the nearest keypoint (what the penalty charges k per step)."""
+    info = result["info"]
+    return {"return_standard": info.get("reward_standard", 0.0),
+            "mean_centre_distance": info.get("centre_distance", 0.0) / max(result["steps"], 1)}
 
 
 def _carracing_totals(rows: list[dict]) -> dict:

@@ -67,8 +67,15 @@ def worker(args, index: int, n_trials: int):
     driver.worker_setup(index)
     params = driver.load(args)
     grid = grid_with(baseline_of(params))
-    driver.optimize(open_study(args), driver.objective_for(args, params, functools.partial(suggest, grid=grid)),
-                    n_trials, catch=(Diverged,))
+    point = driver.objective_for(args, params, functools.partial(suggest, grid=grid))
+
+    def objective(trial):
+        if "fixed_params" not in trial.system_attrs:  # the queue ran dry (another worker took the last points)
+            trial.study.stop()
+            raise optuna.TrialPruned("no grid point left in the queue")
+        return point(trial)
+
+    driver.optimize(open_study(args), objective, n_trials, catch=(Diverged,))
 
 
 def waiting(study) -> int:

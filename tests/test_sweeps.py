@@ -367,3 +367,36 @@ def test_grid_points_around_a_baseline_off_the_papers_grid_can_be_suggested(tmp_
     grid.enqueue_todo(study, wanted)
     suggested = [grid.suggest(study.ask(), values) for _ in wanted]
     assert suggested == wanted
+
+
+def sleepy_worker(args, index, n_trials):
+    """A worker that would run for 10 minutes: it only writes its pid."""
+    import driver
+
+    driver.exit_with_parent(poll_s=0.1)
+    Path(args.pidfile).write_text(str(os.getpid()))
+    time.sleep(600)
+
+
+def test_a_killed_sweep_takes_its_workers_with_it(tmp_path):
+    """SIGKILL the sweep process: its spawned worker must not live on (and write into the study)."""
+    pidfile = tmp_path / "worker.pid"
+    code = ("import sys, argparse; sys.path[:0] = [%r, %r]; import driver, test_sweeps; "
+            "driver.run_round(test_sweeps.sleepy_worker, argparse.Namespace(workers=1, pidfile=%r), 1)"
+            % (str(ROOT / "sweeps"), str(ROOT / "tests"), str(pidfile)))
+    sweep = subprocess.Popen([sys.executable, "-c", code])
+    deadline = time.time() + 120
+    while not pidfile.exists() and time.time() < deadline:
+        time.sleep(0.1)
+    worker = int(pidfile.read_text())
+    sweep.kill()
+    sweep.wait()
+    deadline = time.time() + 10
+    while time.time() < deadline:
+        try:
+            os.kill(worker, 0)
+        except ProcessLookupError:
+            return
+        time.sleep(0.1)
+    os.kill(worker, signal.SIGKILL)
+    pytest.fail("the worker outlived its sweep")

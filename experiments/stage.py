@@ -35,10 +35,12 @@ def group_of(params_file: Path) -> str:
 
 
 def log_rows(run, rows: list[dict], keys, index: str, skip=(), timestamp: str | None = None):
-    """One MLflow step per row: its numeric `keys` (all but `skip` and `index` when None), at step row[index]."""
+    """One MLflow step per row: its numeric `keys` (all but `skip` and `index` when None; lists such as a
+    lap's `eval_returns` are not metrics), at step row[index]."""
     for row in rows:
         names = keys if keys is not None else [k for k in row if k not in (index, *skip)]
-        run.log_metrics({k: float(row[k]) for k in names if k in row}, step=row[index],
+        run.log_metrics({k: float(row[k]) for k in names if k in row and not isinstance(row[k], (list, dict))},
+                        step=row[index],
                         timestamp=row[timestamp] if timestamp else None)
 
 

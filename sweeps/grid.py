@@ -63,6 +63,11 @@ def open_study(args) -> optuna.Study:
                                direction="maximize", pruner=optuna.pruners.NopPruner(), load_if_exists=True)
 
 
+def is_grid_point(trial: optuna.Trial) -> bool:
+    """Whether a trial that `ask` handed out is a queued grid point (else Optuna made up a fresh one)."""
+    return "fixed_params" in trial.study.get_trials(deepcopy=False)[trial.number].system_attrs
+
+
 def worker(args, index: int, n_trials: int):
     driver.worker_setup(index)
     params = driver.load(args)
@@ -70,7 +75,7 @@ def worker(args, index: int, n_trials: int):
     point = driver.objective_for(args, params, functools.partial(suggest, grid=grid))
 
     def objective(trial):
-        if "fixed_params" not in trial.system_attrs:  # the queue ran dry (another worker took the last points)
+        if not is_grid_point(trial):  # the queue ran dry (another worker took the last points)
             trial.study.stop()
             raise optuna.TrialPruned("no grid point left in the queue")
         return point(trial)

@@ -365,8 +365,9 @@ def test_grid_points_around_a_baseline_off_the_papers_grid_can_be_suggested(tmp_
     assert len(wanted) == 1 + sum(len(v) - 1 for v in values.values()) and wanted[0] == baseline
     study = optuna.create_study()
     grid.enqueue_todo(study, wanted)
-    suggested = [grid.suggest(study.ask(), values) for _ in wanted]
-    assert suggested == wanted
+    asked = [study.ask() for _ in wanted]
+    assert all(grid.is_grid_point(t) for t in asked) and not grid.is_grid_point(study.ask())  # the queue is dry
+    assert [grid.suggest(t, values) for t in asked] == wanted
 
 
 def sleepy_worker(args, index, n_trials):

@@ -439,7 +439,7 @@ def markdown(p, group: str, sections: list[dict]) -> str:
     lines += ["", "The paper's CarRacing shift table measures something else (the evaluation tracks, mode): the "
               "pretrained model, the pretrained model with the shift, and after fine-tuning with it:", "",
               "| cell | paper: initial eval | paper: initial eval, shifted | paper: after fine-tuning |", "|---|---|---|---|"]
-    lines += [f"| {cell} | {a} | {b} | {c} |" for cell, (a, b, c) in PAPER_CARRACING_SHIFT.items()]
+    lines += [f"| {cell} (paper) | {a} | {b} | {c} |" for cell, (a, b, c) in PAPER_CARRACING_SHIFT.items()]
     lines += ["", "![shift laps](carracing/shift_laps.png)", "", "### PPO baseline", "",
               f"Recurrent PPO on the same checkpoints, laps and evaluation tracks (clip {p.ppo.clip}, {p.ppo.epochs} "
               f"epochs per lap, truncated BPTT over {p.ppo.chunk} steps; γ, λ, learning rates and penalty as RTRRL's). "

@@ -16,6 +16,7 @@ import argparse
 import json
 from pathlib import Path
 
+import driver
 import optuna
 from optuna.trial import TrialState
 
@@ -81,18 +82,11 @@ def copy_to_journal(study, path: Path):
 
 def publish(study, kind: str, cell: str, profile: str | None, space: dict, folder: Path | None = None) -> Path:
     """Write the study's files into `folder` (default sweeps/studies/STUDY/); returns the folder."""
-    import yaml
-
     folder = Path(folder or STUDIES / study.study_name)
     folder.mkdir(parents=True, exist_ok=True)
     data = summary(study, kind, cell, profile, space)
     (folder / "summary.json").write_text(json.dumps(data, indent=1))
-    if data["best"] is not None:
-        best = data["best"]
-        header = (f"# Best trial {best['number']} of study '{study.study_name}' (objective {best['value']:.3f}, "
-                  f"on top of profile {profile or 'params.yaml'}).\n"
-                  f"# Use it as a profile: python experiments/profile.py {folder / 'best.yaml'}\n")
-        (folder / "best.yaml").write_text(header + yaml.safe_dump({"finetune": dict(best["params"])}, sort_keys=True))
+    driver.write_best(study, folder / "best.yaml")
     if data["importances"]:
         importance_figure(study, folder / "importance.png")
     copy_to_journal(study, folder / "study.journal")
@@ -100,8 +94,6 @@ def publish(study, kind: str, cell: str, profile: str | None, space: dict, folde
 
 
 def main(argv=None):
-    import driver
-
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--study-name", required=True)
     parser.add_argument("--storage", default=None, help="RDB URL or a .journal file; default: sweeps/results/STUDY.journal")

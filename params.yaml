@@ -29,6 +29,7 @@ env:
   finetune_track: 20000
   renderer: fast     # CarRacing: fast (rtrrl.envs.fast_carracing, byte-identical frames, ~3x faster steps) or stock (gymnasium)
   tile_shaping: false  # CarRacing learners (RTRRL, PPO) add potential-based shaping of the tile reward; returns stay the env's
+  centre_shaping: false # ... and of the centreline penalty (its change per step instead of its level)
   eval_every_lap: true # fine-tuning evaluates the mode on eval_tracks after every lap: the paper's per-lap line plot
 finetune:         # the paper's RTRRL table
   laps: 10

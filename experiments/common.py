@@ -16,6 +16,8 @@ ENV_FLAGS = {
     "CarRacing": [PENALTY_K_FLAG, Flag("--lap-steps", "env.lap_steps", "step limit of one lap (episode)"), RENDERER_FLAG,
                   Flag("--tile-shaping", "env.tile_shaping", "learners add potential-based shaping of the tile reward "
                        "(returns and logs stay the environment's)"),
+                  Flag("--centre-shaping", "env.centre_shaping", "learners add potential-based shaping of the "
+                       "centreline penalty: Φ = −k/(1−γ)·(distance from the centreline)"),
                   Flag("--eval-every-lap", "env.eval_every_lap", "fine-tuning evaluates the mode on the evaluation "
                        "tracks after every lap (laps.jsonl: eval_returns, eval_median_return)")],
     "LineTracking": [

@@ -109,7 +109,8 @@ def _carracing_env(p: "Params", *, shift=None, sun=False, log=None, run=None):
     delta, after = shift or (0.0, 0)
     return carracing.make_carracing(p.env.penalty_k, shift_delta=delta, shift_after_steps=after,
                                     max_episode_steps=p.env.lap_steps, renderer=p.env.renderer,
-                                    tile_shaping_gamma=p.finetune.gamma if p.env.tile_shaping else None)
+                                    shaping_gamma=p.finetune.gamma, shape_tiles=p.env.tile_shaping,
+                                    shape_centre=p.env.centre_shaping)
 
 
 def _carracing_episode_row(result: dict) -> dict:

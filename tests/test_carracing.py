@@ -289,6 +289,32 @@ def test_tile_shaping_is_potential_based_and_takes_the_tile_spikes_out_of_the_le
     assert learner.std() * 3 < rewards.std()
 
 
+def test_centre_shaping_credits_the_change_of_the_centre_distance_not_its_level():
+    """With the centre term only, Σ γ^t F_t still telescopes, and the learner's reward r + F keeps the tile
+    reward but loses the penalty's level: its mean differs from the standard reward's by far less than the
+    penalty k·d̄ that the environment charges."""
+    from rtrrl.envs.carracing import TileShaping
+    from rtrrl.envs.drivers import AverageHumanDriver
+
+    gamma, k = 0.99, 0.1
+    env = TileShaping(make_carracing(k), gamma, tile=False, centre_k=k)
+    driver = AverageHumanDriver(seed=0)
+    env.reset(seed=20000)
+    driver.reset(env)
+    phi0, learner, standard, distance, shaping = env.potential, [], [], [], []
+    for _ in range(400):
+        _, reward, _, _, info = env.step(driver(env))
+        learner.append(reward + info["reward_shaping"]), shaping.append(info["reward_shaping"])
+        standard.append(info["reward_standard"]), distance.append(info["centre_distance"])
+    discounts = gamma ** np.arange(len(shaping))
+    assert np.sum(discounts * shaping) == pytest.approx(gamma ** len(shaping) * env.potential - phi0, abs=1e-6)
+    penalty = k * np.mean(distance)
+    assert penalty > 0.1  # the scripted driver is off the centreline
+    assert abs(np.mean(learner) - np.mean(standard)) < 0.5 * penalty
+    with pytest.raises(ValueError, match="γ < 1"):
+        TileShaping(make_carracing(k), 1.0, centre_k=k)
+
+
 def test_with_tile_shaping_the_learner_gets_the_shaped_reward_and_the_lap_log_the_environments():
     """run_episodes hands r + F to the driver and sums r into the episode's return (params env.tile_shaping)."""
     from rtrrl.config import Params

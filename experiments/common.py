@@ -50,6 +50,8 @@ FINETUNE_FLAGS = [
          "alignment) or the readout's Wᵀ"),
     Flag("--natural-score", "finetune.natural_score", "scale the actor's score ∂log π/∂(μ, s) by σ² per action "
          "dimension (the Gaussian's natural gradient for μ); the actor lr then needs to be larger"),
+    Flag("--learn-actions", "finetune.learn_actions", "the action dimensions RTRRL's actor learns (e.g. steer); the "
+         "others' score is 0, so their readout rows keep the clone's values; unset: all"),
     Flag("--actor-bound", "finetune.actor_bound", "κ: overshooting-bounded SGD for the actor, step "
          "α/max(α·κ·max(|δ|,1)·‖e‖₁, 1) (stream AC(λ)); unset: off"),
     Flag("--critic-bound", "finetune.critic_bound", "κ of the critic's overshooting-bounded SGD; unset: off"),

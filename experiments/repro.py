@@ -6,26 +6,29 @@
 1. `dvc repro` of the stages that no matrix member owns (the demonstrations), in the workspace.
 2. One queued DVC experiment per (cell, seed) whose stages are not up to date: `dvc exp run --queue` with
    that member's stages as targets (pretrain@CELL-SEED, evaluate_pretrained@CELL-SEED, ... and the
-   LineTracking ones). `dvc queue start --jobs N` runs them side by side, each in a temporary copy of the
-   workspace (the tracked files, with their uncommitted changes; untracked files are not copied), and every
-   stage that finishes goes to DVC's run cache. Their MLflow runs go to the workspace's mlflow.db (DVC sets
+   LineTracking ones). `dvc queue start --jobs N`, once N members are queued, runs them side by side, each
+   in a temporary copy of the workspace (the tracked files, with their uncommitted changes; untracked files
+   are not copied), and every stage that finishes goes to DVC's run cache. Their MLflow runs go to the workspace's mlflow.db (DVC sets
    DVC_ROOT to the workspace), under one parent run per stage.
 3. `dvc repro` in the workspace: each member's stages are restored from the run cache ("is cached -
    skipping run") and what needs all of them (the report) runs. `dvc repro` right after has nothing to do.
 
 A rerun after a change queues only the members whose stages changed; a killed run resumes: the stages that
 finished are in the run cache, so the member's experiment restores them and runs the rest. The queued
-experiments are removed once their outputs are in the workspace (`dvc exp show` stays clean).
+experiments are removed once their outputs are in the workspace (`dvc exp show` stays clean). At the end it
+prints the wall time of each stage's runs (from their MLflow child runs) and its own.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import statistics
 import subprocess
 import sys
 import time
 from collections import defaultdict
+from pathlib import Path
 
 PREFIX = "matrix-"  # the names of this command's queued experiments: matrix-CELL-SEED
 
@@ -103,14 +106,41 @@ def remove_experiments(names: list[str]):
         dvc("exp", "remove", *refs)
 
 
+def stage_times() -> dict[str, list[float]]:
+    """{stage: seconds of each finished MLflow child run} of the workspace's params.yaml."""
+    from rtrrl.tracking import stage_seconds
+    from stage import group_of
+
+    return stage_seconds(group_of(Path("params.yaml")))
+
+
+def timing_table(seconds: dict[str, list[float]], wall: float | None, jobs: int) -> str:
+    """Markdown: per stage the runs timed, the median and the sum of their seconds; then this command's wall
+    time (None: not run)."""
+    lines = ["| stage | runs | median s | core-min |", "|---|---|---|---|"]
+    for stage, values in seconds.items():
+        lines.append(f"| {stage} | {len(values)} | {statistics.median(values):.0f} | {sum(values) / 60:.1f} |")
+    total = sum(sum(v) for v in seconds.values()) / 60
+    lines.append(f"| all stages | {sum(map(len, seconds.values()))} | | {total:.1f} |")
+    if wall is not None:
+        lines.append(f"\nwall {wall / 60:.1f} min with --jobs {jobs} (this command, the DVC runs included)")
+    return "\n".join(lines)
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--jobs", type=int, default=2, help="matrix members run side by side (default 2)")
     parser.add_argument("--dry", action="store_true", help="print the members that would be queued, run nothing")
     parser.add_argument("--poll", type=float, default=5.0, help="seconds between looks at the queue")
+    parser.add_argument("--times", action="store_true", help="print the wall time of each stage's finished runs "
+                        "of this params.yaml (MLflow; a stopped run's too), run nothing")
     args = parser.parse_args(argv)
+    started = time.time()
     if args.jobs < 1:
         sys.exit(f"error: --jobs must be ≥ 1, got {args.jobs}")
+    if args.times:
+        print(timing_table(stage_times(), None, args.jobs))
+        return
     shared, matrix = members(dvc("stage", "list", "--name-only").split())
     changed = changed_stages()
     inputs = [name for name in upstream_of_matrix(shared, matrix) if name in changed]
@@ -130,19 +160,21 @@ def main(argv=None):
     stale = queue_status()
     for key, stages in todo.items():
         name = PREFIX + key
-        if stale.get(name) in ("Queued", "Running"):  # a killed run left it going: wait for it
-            names.append(name)
-            continue
-        remove_experiments([name])
-        dvc("exp", "run", "--queue", "--name", name, *stages)
+        if stale.get(name) not in ("Queued", "Running"):  # else a killed run left it going: wait for it
+            remove_experiments([name])
+            dvc("exp", "run", "--queue", "--name", name, *stages)
         names.append(name)
+        if len(names) == args.jobs:  # the workers start on the first members while the rest are queued (a
+            dvc("queue", "start", "--jobs", str(args.jobs))  # queueing takes ≈ 20 s; an idle worker waits 60 s)
     if names:
-        dvc("queue", "start", "--jobs", str(args.jobs))
+        dvc("queue", "start", "--jobs", str(args.jobs))  # the workers missing, if any (fewer members than jobs)
         failed = wait_for(names, args.poll)
         if failed:
             sys.exit(f"error: {len(failed)} member(s) failed: {', '.join(failed)}; see `dvc queue logs NAME`")
     dvc("repro", capture=False)  # restores every member from the run cache, then the report
     remove_experiments(names)
+    print("\nMLflow child runs of this params.yaml (all runs of it so far, earlier invocations included):")
+    print(timing_table(stage_times(), time.time() - started, args.jobs))
 
 
 if __name__ == "__main__":

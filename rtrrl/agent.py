@@ -68,6 +68,7 @@ class AgentConfig:
     feedback: str = "random"  # RFLO cells get the output error through "random" B or the "readout"'s Wᵀ
     discount_accumulator: bool = False  # the original RTRRL code's I ← γ I on the actor's step size
     natural_score: bool = False  # scale ∇_z log π by σ² per action dimension (see `actor_gradients`)
+    learned_dims: tuple[bool, ...] | None = None  # the action dimensions the actor learns (None: all; `actor_gradients`)
     actor_bound: float | None = None  # κ: overshooting-bounded SGD steps (`rtrrl.optim.UpdateRule.bound`)
     critic_bound: float | None = None
     sigma_max: float | None = None  # the behaviour policy's σ cap while fine-tuning (None: the model's σ_max)
@@ -288,13 +289,17 @@ class Agent:
         With `natural_score` the head's score ∂log π/∂z is scaled by σ² per action dimension (both the μ and
         the s half): for μ this is the natural gradient of the Gaussian, u − μ instead of (u − μ)/σ² (its
         Fisher information is 1/σ²), so a dimension whose σ sits at σ_min (a pedal the demonstrator never
-        pressed) no longer takes steps 1/σ² times larger than the others.
+        pressed) no longer takes steps 1/σ² times larger than the others. With `learned_dims` the score of the
+        other dimensions is 0 (μ and s): their readout rows stay, and the cell follows the learned ones only.
         """
         rec, u = s.actor_rec, jax.lax.stop_gradient(s.u)
         dz_logp = jax.grad(self.policy.log_prob)(rec.z, u)
         if self.config.natural_score:
             sigma = jax.lax.stop_gradient(self.policy.split(rec.z)[1])
             dz_logp = dz_logp * jnp.concatenate([sigma, sigma]) ** 2
+        if self.config.learned_dims is not None:
+            learned = jnp.asarray(self.config.learned_dims, dz_logp.dtype)
+            dz_logp = dz_logp * jnp.concatenate([learned, learned])
         g_logp = s.actor.grads(rec.state, rec.traces, rec.x, dz_logp, s.actor_feedback)
         if self.config.entropy == 0.0:
             return g_logp, None

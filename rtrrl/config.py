@@ -102,11 +102,18 @@ class FinetuneConfig:
     clip_norm: float | None = _RTRRL.clip_norm
     feedback: Literal["random", "readout"] = _RTRRL.feedback  # how CT-RNN (RFLO) receives the output error
     natural_score: bool = _RTRRL.natural_score  # the actor's score ∂log π/∂z scaled by σ² (the Gaussian's natural gradient)
+    learn_actions: list[str] | None = None  # the action dimensions RTRRL's actor learns (e.g. [steer]); null: all
     actor_bound: float | None = _RTRRL.actor_bound  # κ: overshooting-bounded SGD steps α/max(α·κ·max(|δ|,1)·‖e‖₁, 1); None: off
     critic_bound: float | None = _RTRRL.critic_bound
     sigma_max: float | None = num(_RTRRL.sigma_max, gt=TanhGaussian.sigma_min)  # σ cap of the behaviour policy; null: the model's
 
-    def agent_config(self) -> AgentConfig:
+    def agent_config(self, action_names: tuple[str, ...] = ()) -> AgentConfig:
+        """The agent's settings; `action_names` (the task's) place `learn_actions` in the action vector."""
+        learned = None
+        if self.learn_actions is not None:
+            if unknown := sorted(set(self.learn_actions) - set(action_names)):
+                raise ValueError(f"unknown action dimension(s) {unknown}: choose from {list(action_names)}")
+            learned = tuple(name in self.learn_actions for name in action_names)
         return AgentConfig(
             gamma=self.gamma, lambda_actor=self.lam, lambda_critic=self.lam,
             actor_lr=Schedule(self.actor_lr, self.warmup_steps, self.decay, self.decay_steps,
@@ -114,7 +121,7 @@ class FinetuneConfig:
             critic_lr=Schedule(self.critic_lr), entropy=self.entropy, penalty=self.penalty, adam=self.adam,
             critic_adam=self.critic_adam, actor_b1=self.actor_b1, critic_init=self.critic_init, clip_norm=self.clip_norm, feedback=self.feedback,
             natural_score=self.natural_score, actor_bound=self.actor_bound, critic_bound=self.critic_bound,
-            sigma_max=self.sigma_max,
+            sigma_max=self.sigma_max, learned_dims=learned,
         )
 
 
@@ -178,11 +185,15 @@ class Params:
             unknown = [c for c in cells if c not in CELLS]
             if unknown:
                 raise ConfigError(f"{key}: unknown cell type(s) {unknown}; choose from {sorted(CELLS)}")
-        for task in TASKS.values():  # both tasks pretrain with these settings
+        for task in TASKS.values():  # both tasks pretrain and fine-tune with these settings
             try:
                 task.censor_low(self.pretrain.censor)
             except ValueError as err:
                 raise ConfigError(f"pretrain.censor: {err} (it applies to every task: {', '.join(TASKS)})") from None
+            try:
+                self.finetune.agent_config(task.action_names)
+            except ValueError as err:
+                raise ConfigError(f"finetune.learn_actions: {err} (it applies to every task: {', '.join(TASKS)})") from None
 
 
 def _type_name(tp) -> str:

@@ -204,7 +204,7 @@ def run_finetune(params: Params, task: Task, cell: str | None, seed: int, *, sta
     laps = task.setting(params, "shift_laps" if shifted else "laps")
     shift = (task.setting(params, "shift_delta"), task.setting(params, "shift_after")) if shifted else None
     algorithm = PPOLaps(PPOConfig.of(params.finetune, params.ppo)) if stage == "ppo" else \
-        RTRRL(params.finetune.agent_config())
+        RTRRL(params.finetune.agent_config(task.action_names))
     log = log_path(out) if task.logs_mcap else None
     env = task.make_env(params, shift=shift, sun=stage == "shift_sun", log=log,
                         run=run_record(params, stage, spec.cell, seed, checkpoint))

@@ -161,3 +161,16 @@ def child_run(stage: str, group: str, name: str, params: dict | None = None, tag
     finally:
         run.flush()
         client.set_terminated(run.run_id, status)
+
+
+def stage_seconds(group: str) -> dict[str, list[float]]:
+    """{stage: wall seconds of each of its finished child runs in `group`}, the stage's own work (from the
+    run's start to its end; the process's start-up is not in it)."""
+    client = _client()
+    query = f"tags.`rtrrl.group` = '{group}' and attributes.status = 'FINISHED'"
+    seconds: dict[str, list[float]] = {}
+    for run in client.search_runs([ensure_experiment()], filter_string=query, max_results=50_000):
+        if run.data.tags.get("rtrrl.parent") != "true" and run.info.end_time:
+            stage = run.data.tags.get("rtrrl.stage", "?")
+            seconds.setdefault(stage, []).append((run.info.end_time - run.info.start_time) / 1000.0)
+    return dict(sorted(seconds.items()))

@@ -81,6 +81,29 @@ def test_the_natural_score_is_u_minus_mu_for_the_mean():
     np.testing.assert_allclose(natural_grad.readout.bias[2:], plain_grad.readout.bias[2:] * sigma**2, rtol=1e-5)
 
 
+def test_learned_dims_zero_the_score_of_the_other_action_dimensions():
+    """With learned_dims (steer only of 2), the unlearned dimension's readout row (μ and s) gets no gradient, the
+    learned one gets the plain score, and the cell's gradient is the learned dimension's share alone."""
+    agent, s = make(AgentConfig())
+    masked, _ = make(AgentConfig(learned_dims=(True, False)))
+    plain, _ = agent.actor_gradients(s)
+    steer_only, _ = masked.actor_gradients(s)
+    for row in (0, 2):  # μ and s of the learned dimension
+        np.testing.assert_allclose(steer_only.readout.weight[row], plain.readout.weight[row], rtol=1e-6)
+    for row in (1, 3):  # μ and s of the other one
+        assert not np.any(np.asarray(steer_only.readout.weight[row])) and steer_only.readout.bias[row] == 0.0
+    assert not np.allclose(flat_params(steer_only.cell), flat_params(plain.cell))
+
+
+def test_learn_actions_names_dimensions_of_every_task():
+    from rtrrl.config import ConfigError, FinetuneConfig, Params
+
+    assert FinetuneConfig(learn_actions=["steer"]).agent_config(("steer", "gas", "brake")).learned_dims == (
+        True, False, False)
+    with pytest.raises(ConfigError, match="finetune.learn_actions: unknown action dimension"):
+        Params(finetune=FinetuneConfig(learn_actions=["gas"]))  # LineTracking calls it throttle
+
+
 def test_entropy_bonus_increases_entropy():
     config = AgentConfig(actor_lr=Schedule(1e-2), critic_lr=Schedule(0.0), penalty=0.0, entropy=1.0, gamma=0.0)
     agent, s = make(config)

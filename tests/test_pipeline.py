@@ -33,7 +33,10 @@ def test_smoke_pipeline_with_dvc_repro_in_a_clone(tmp_path):
     env = {**os.environ, "DVC_NO_ANALYTICS": "1", "PYTHONPATH": str(clone)}
     env.pop("MLFLOW_TRACKING_URI", None)
     run([sys.executable, "experiments/profile.py", "smoke"], clone, env)
-    run([sys.executable, "experiments/repro.py", "--jobs", "2", "--poll", "1"], clone, env)
+    timings = run([sys.executable, "experiments/repro.py", "--jobs", "2", "--poll", "1"], clone, env).stdout
+    assert "| pretrain | 3 |" in timings and "| linetracking_pretrain | 1 |" in timings and "wall " in timings
+    times = run([sys.executable, "experiments/repro.py", "--times"], clone, env).stdout  # the same, from MLflow
+    assert "| pretrain | 3 |" in times and "wall " not in times
     assert "Data and pipelines are up to date." in run(["dvc", "repro"], clone, env).stdout  # nothing left to do
     assert run(["dvc", "exp", "list", "--name-only"], clone, env).stdout.strip() == ""  # the members' experiments are gone
 

@@ -102,3 +102,17 @@ def test_processes_that_create_a_stages_parent_at_once_all_take_one(store):
     active = store.search_runs([tracking.ensure_experiment()], filter_string=query)
     assert len(set(ids)) == 1 and [r.info.run_id for r in active] == ids[:1], (ids, active)
     assert tracking.parent_run("race", "racing") == ids[0]
+
+
+def test_stage_seconds_are_the_wall_time_of_each_finished_child_run_of_the_group(store):
+    """What `experiments/repro.py` prints per stage: a run's start to its end, failed runs and parents left out."""
+    with tracking.child_run("timed", "timing-group", "a"):
+        time.sleep(0.3)
+    with tracking.child_run("timed", "timing-group", "b"):
+        pass
+    with pytest.raises(RuntimeError), tracking.child_run("timed", "timing-group", "failed"):
+        raise RuntimeError("a failed member")
+    seconds = tracking.stage_seconds("timing-group")
+    assert list(seconds) == ["timed"] and len(seconds["timed"]) == 2
+    assert max(seconds["timed"]) >= 0.3 and min(seconds["timed"]) < 0.3
+    assert tracking.stage_seconds("no-such-group") == {}

@@ -50,6 +50,7 @@ finetune:         # the paper's RTRRL table
   clip_norm: null
   feedback: random    # CT-RNN (RFLO) output error: random (feedback alignment) or readout (its Wᵀ)
   natural_score: false  # actor score scaled by sigma^2 per action dimension (natural gradient for mu)
+  learn_actions: null    # RTRRL's actor learns only these action dimensions (e.g. [steer]); null: all
   actor_bound: null     # kappa: overshooting-bounded SGD steps alpha/max(alpha*kappa*max(|delta|,1)*|e|_1, 1) (stream AC); null: off
   critic_bound: null
   sigma_max: null     # sigma cap of the behaviour policy while fine-tuning (RTRRL and PPO); null: the model's

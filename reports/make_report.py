@@ -33,6 +33,7 @@ from rtrrl.logs.laps import segment_laps  # noqa: E402
 from rtrrl.logs.reader import read_run_log  # noqa: E402
 from rtrrl.tasks import TASKS, Task  # noqa: E402
 
+from centreline_table import centreline_lines  # noqa: E402
 from hyperparameters import hyperparameter_lines  # noqa: E402
 
 
@@ -419,7 +420,7 @@ def markdown(p, group: str, sections: list[dict]) -> str:
         f"{p.env.eval_tracks}.", "",
     ]
     _pretraining_and_evaluation(cr, lines)
-    lines += ["", "![evaluation](carracing/eval_boxplot.png)", "", "### Fine-tuning", "",
+    lines += ["", "![evaluation](carracing/eval_boxplot.png)", "", *centreline_lines(cr["outputs"]), "### Fine-tuning", "",
               "Return of each fine-tuning lap (the sampled actions RTRRL learns from, on the fine-tuning track "
               f"{p.env.finetune_track}):", "", "![laps](carracing/finetune_laps.png)", ""]
     if p.env.eval_every_lap:

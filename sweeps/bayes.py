@@ -6,9 +6,13 @@
 
 Search space (paper, Bayesian table): actor lr log-uniform [1e-7, 1e-4], critic lr log-uniform [1e-5, 1e-2],
 parameter-change penalty {0, 1e-2, 1e-5}, actor warmup {0, 1000, 3000} steps, and the actor-lr decay
-schedule {constant, linear, cosine, exponential}. A trial is pruned when, after at least 3 laps in which its
-actor learns, the mean of those laps' returns is below the median of the other trials' at the same lap. Needs pretrained checkpoints: without them it stops before
-any worker starts, naming the files and the `dvc repro` command that makes them.
+schedule {constant, linear, cosine, exponential}. A trial is pruned when the returns of the laps in which its
+actor learns are worse than the best trial's same laps (same seed, same lap, same action noise) with a
+one-sided Wilcoxon signed-rank p < 0.1 (`PRUNER`). The median rule pruned on noise here: the laps of trials at
+small actor rates differ by a few points, so half of them fell below the median and were stopped after
+three laps (session 10: 11 of 14 trials, at lap means of 674–681, the clone's own level). Needs pretrained
+checkpoints: without them it stops before any worker starts, naming the files and the `dvc repro` command
+that makes them.
 """
 
 from __future__ import annotations
@@ -36,10 +40,15 @@ def suggest(trial: optuna.Trial) -> dict:
             else trial.suggest_categorical(name, dist["choices"]) for name, dist in SPACE.items()}
 
 
+#: Paired per-lap test against the best trial (`objective.lap_step` pairs the laps); at least 4 laps before it
+#: can prune (3 paired differences cannot reach p < 0.1).
+PRUNER = optuna.pruners.WilcoxonPruner(p_threshold=0.1)
+
+
 def open_study(args, seed: int | None = None) -> optuna.Study:
     return optuna.create_study(
         study_name=args.study_name, storage=driver.storage(args.storage, args.study_name), direction="maximize",
-        sampler=optuna.samplers.TPESampler(seed=seed), pruner=optuna.pruners.MedianPruner(n_warmup_steps=2),
+        sampler=optuna.samplers.TPESampler(seed=seed), pruner=PRUNER,
         load_if_exists=True,
     )
 

@@ -5,8 +5,10 @@ value = the median evaluation return after fine-tuning over all evaluation episo
 (the mean of per-seed medians moved by ≈ 500 when one seed crashed on two tracks). Each episode's return is
 kept, per seed, in the trial's user attribute `eval_returns` and in MLflow. Each lap writes
 its MLflow metric at once, so a killed trial's run keeps the laps it finished. Each lap in which the actor
-learns (from `first_learning_lap` on) reports the running mean of those laps' returns as an intermediate value
-for pruning: the laps before it are the clone's, the same in every trial, so pruning on them is pruning on noise. A run that diverges (non-finite returns, or the agent's
+learns (from `first_learning_lap` on) reports its return as an intermediate value for pruning, at step
+`lap_step(seed, lap)`: the (seed, lap) is an instance with the same clone and the same action noise in every
+trial, so a pruner can compare trials lap by lap (paired; `sweeps/bayes.py`). The laps before it are the
+clone's, the same in every trial, so pruning on them is pruning on noise. A run that diverges (non-finite returns, or the agent's
 non-finite guard had to skip or restore) raises `Diverged`: the trial FAILS and the study goes on; ±inf is
 never returned as a result.
 """
@@ -50,17 +52,21 @@ def first_learning_lap(params: Params) -> int:
     return -(-params.finetune.delay_steps // params.env.lap_steps)
 
 
-def report_lap(trial: optuna.Trial, mlrun, lap_returns: list[float], seed: int, lap: dict, first_lap: int = 0):
-    """`run_finetune`'s `on_lap`: the lap's return to MLflow (written now); from lap `first_lap` on, also the
-    running mean of the reported laps' returns to Optuna (step = how many laps it holds − 1)."""
+def lap_step(seed: int, lap: int) -> int:
+    """The Optuna step of (seed, lap): one instance id per lap of each seed, the same in every trial."""
+    return 1000 * seed + lap
+
+
+def report_lap(trial: optuna.Trial, mlrun, seed: int, lap: dict, first_lap: int = 0):
+    """`run_finetune`'s `on_lap`: the lap's return to MLflow (written now); from lap `first_lap` on, also to
+    Optuna at step `lap_step(seed, lap)`, then ask the pruner."""
     if not math.isfinite(lap["return"]) or lap["mean_skipped"] > 0 or lap["mean_restored"] > 0:
         raise Diverged(f"trial {trial.number}: non-finite updates in lap {lap['lap']}")
     mlrun.log_metrics({f"seed{seed}.lap_return": lap["return"]}, step=lap["lap"])  # stamped as it ends
     mlrun.flush()
     if lap["lap"] < first_lap:
         return
-    lap_returns.append(lap["return"])
-    trial.report(float(np.mean(lap_returns)), step=len(lap_returns) - 1)
+    trial.report(float(lap["return"]), step=lap_step(seed, lap["lap"]))
     if trial.should_prune():
         raise optuna.TrialPruned()
 
@@ -72,9 +78,8 @@ def run_trial(trial: optuna.Trial, params: Params, values: dict, *, cell: str, s
     returns: dict[str, list[float]] = {}
     with child_run(f"sweep:{trial.study.study_name}", group, f"trial-{trial.number}", flatten({"finetune": values}),
                    {"cell": cell, "trial": trial.number}) as mlrun:
-        lap_returns: list[float] = []
         for seed in seeds:
-            on_lap = functools.partial(report_lap, trial, mlrun, lap_returns, seed, first_lap=first_learning_lap(p))
+            on_lap = functools.partial(report_lap, trial, mlrun, seed, first_lap=first_learning_lap(p))
             with tempfile.TemporaryDirectory() as folder:
                 try:
                     run_finetune(p, task, cell, seed, checkpoint=checkpoint_path(checkpoints, cell, seed),

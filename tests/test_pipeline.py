@@ -47,6 +47,9 @@ def test_smoke_pipeline_with_dvc_repro_in_a_clone(tmp_path):
         assert (clone / f"reports/carracing/{figure}.png").stat().st_size > 1000, figure
         assert f"carracing/{figure}.png" in report
     assert "| lru |" in report
+    centreline = [line for line in report.splitlines() if line.startswith(("| lru | pretrained |", "| lru | RTRRL |",
+                                                                           "| lru | PPO |"))]
+    assert len(centreline) == 3 and all(line.count("|") == 8 for line in centreline)  # where the penalty comes from
     ppo_rows = [line for line in report.splitlines() if line.startswith("| lru |") and "±" in line]
     assert len(ppo_rows) == 1 and "nan" not in ppo_rows[0]  # the PPO-vs-RTRRL table has both numbers
     summary = [line for line in report.splitlines() if line.startswith(("| RTRRL, ", "| PPO, "))]

@@ -346,12 +346,38 @@ def test_pruning_sees_only_the_laps_in_which_the_actor_learns():
         def log_metrics(self, *a, **k): ...
         def flush(self): ...
 
-    trial, returns = optuna.create_study().ask(), []
-    for lap, ret in enumerate([10.0, 20.0, 30.0, 40.0, 60.0]):
-        report_lap(trial, Run(), returns, 0, {"lap": lap, "return": ret, "mean_skipped": 0, "mean_restored": 0},
-                   first_lap=3)
-    assert returns == [40.0, 60.0]
-    assert trial.storage.get_trial(trial._trial_id).intermediate_values == {0: 40.0, 1: 50.0}
+    trial = optuna.create_study().ask()
+    for seed in (0, 2):
+        for lap, ret in enumerate([10.0, 20.0, 30.0, 40.0, 60.0]):
+            report_lap(trial, Run(), seed, {"lap": lap, "return": ret + seed, "mean_skipped": 0, "mean_restored": 0},
+                       first_lap=3)
+    assert trial.storage.get_trial(trial._trial_id).intermediate_values == {3: 40.0, 4: 60.0, 2003: 42.0, 2004: 62.0}
+
+
+def test_the_bayes_pruner_stops_a_trial_that_is_worse_lap_by_lap_not_one_that_differs_by_noise():
+    """Paired laps (the same seed and lap) against the best trial: a trial 30 below it on every lap is pruned,
+    one that is ±5 around it is not."""
+    import bayes
+
+    study = optuna.create_study(direction="maximize", pruner=bayes.PRUNER)
+    laps = [680.0, 660.0, 700.0, 690.0, 640.0, 710.0, 675.0]
+    best = study.ask()
+    for lap, ret in enumerate(laps):
+        best.report(ret, step=lap)
+    study.tell(best, 620.0)
+
+    def pruned_after(offsets) -> int | None:
+        trial = study.ask()
+        for lap, (ret, offset) in enumerate(zip(laps, offsets)):
+            trial.report(ret + offset, step=lap)
+            if trial.should_prune():
+                study.tell(trial, state=optuna.trial.TrialState.PRUNED)
+                return lap
+        study.tell(trial, 600.0)
+        return None
+
+    assert pruned_after([5.0, -5.0, 4.0, -3.0, 5.0, -4.0, 2.0]) is None
+    assert pruned_after([-30.0] * 7) in (3, 4, 5, 6)
 
 
 def test_grid_points_around_a_baseline_off_the_papers_grid_can_be_suggested(tmp_path):

@@ -77,7 +77,7 @@ def test_a_sweep_trial_writes_each_lap_as_it_ends(store):
     trial = optuna.create_study().ask()
     with tracking.child_run("sweep:test", "g", "trial-0") as run:
         for lap in range(2):
-            report_lap(trial, run, [], 0, {"lap": lap, "return": 1.5, "mean_skipped": 0, "mean_restored": 0})
+            report_lap(trial, run, 0, {"lap": lap, "return": 1.5, "mean_skipped": 0, "mean_restored": 0})
             assert len(store.get_metric_history(run.run_id, "seed0.lap_return")) == lap + 1
 
 

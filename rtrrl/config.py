@@ -73,7 +73,7 @@ class EnvConfig:
     eval_tracks: list[int] = field(default_factory=lambda: [10001, 10002, 10003])
     finetune_track: int = 20000
     renderer: Literal["fast", "stock"] = "fast"  # rtrrl's byte-identical, faster CarRacing, or gymnasium's
-    tile_shaping: bool = False  # learners get potential-based shaping of the tile reward (rtrrl.envs.carracing.TileShaping)
+    tile_shaping: bool = False  # learners get potential-based shaping of the tile reward (rtrrl.envs.carracing.PotentialShaping)
     centre_shaping: bool = False  # ... and of the centreline penalty: its change, not its level, per step
     eval_every_lap: bool = True  # fine-tuning (RTRRL, PPO) evaluates the mode on eval_tracks after every lap (the paper's line plot)
 

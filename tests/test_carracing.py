@@ -268,11 +268,11 @@ def test_the_scripted_driver_stays_on_the_road_and_its_command_prints_the_return
 def test_tile_shaping_is_potential_based_and_takes_the_tile_spikes_out_of_the_learners_reward():
     """Σ γ^t F_t telescopes to γ^T Φ(s_T) − Φ(s_0) (so the optimal policies stay), the returned reward is the
     environment's, and for the scripted driver the learner's reward r + F varies ≥ 3× less per step than r."""
-    from rtrrl.envs.carracing import TileShaping
+    from rtrrl.envs.carracing import PotentialShaping
     from rtrrl.envs.drivers import AverageHumanDriver
 
     gamma = 0.99
-    env, plain = TileShaping(make_carracing(0.1), gamma), make_carracing(0.1)
+    env, plain = PotentialShaping(make_carracing(0.1), gamma), make_carracing(0.1)
     driver, twin = AverageHumanDriver(seed=0), AverageHumanDriver(seed=0)
     _, info = env.reset(seed=20000)
     plain.reset(seed=20000)
@@ -293,11 +293,11 @@ def test_centre_shaping_credits_the_change_of_the_centre_distance_not_its_level(
     """With the centre term only, Σ γ^t F_t still telescopes, and the learner's reward r + F keeps the tile
     reward but loses the penalty's level: its mean differs from the standard reward's by far less than the
     penalty k·d̄ that the environment charges."""
-    from rtrrl.envs.carracing import TileShaping
+    from rtrrl.envs.carracing import PotentialShaping
     from rtrrl.envs.drivers import AverageHumanDriver
 
     gamma, k = 0.99, 0.1
-    env = TileShaping(make_carracing(k), gamma, tile=False, centre_k=k)
+    env = PotentialShaping(make_carracing(k), gamma, tile=False, centre_k=k)
     driver = AverageHumanDriver(seed=0)
     env.reset(seed=20000)
     driver.reset(env)
@@ -312,7 +312,7 @@ def test_centre_shaping_credits_the_change_of_the_centre_distance_not_its_level(
     assert penalty > 0.1  # the scripted driver is off the centreline
     assert abs(np.mean(learner) - np.mean(standard)) < 0.5 * penalty
     with pytest.raises(ValueError, match="γ < 1"):
-        TileShaping(make_carracing(k), 1.0, centre_k=k)
+        PotentialShaping(make_carracing(k), 1.0, centre_k=k)
 
 
 def test_with_tile_shaping_the_learner_gets_the_shaped_reward_and_the_lap_log_the_environments():

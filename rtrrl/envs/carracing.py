@@ -4,7 +4,7 @@
   `env.unwrapped.track`; `info` keeps the standard reward, the modified reward and the distance.
 * `SteeringShift`: adds δ_s to the steering command once N_s environment steps have passed (counted over
   all episodes), clipped to [−1, 1].
-* `TileShaping` (optional, params `env.tile_shaping`, `env.centre_shaping`): potential-based shaping of the
+* `PotentialShaping` (optional, params `env.tile_shaping`, `env.centre_shaping`): potential-based shaping of the
   tile reward and of the centreline penalty for the learners, in `info["reward_shaping"]`; the reward itself
   stays the environment's.
 * `ScaleObservation`: uint8 frames → float32 in [0, 1].
@@ -70,7 +70,7 @@ class CentrelinePenalty(gym.Wrapper):
         return obs, modified, terminated, truncated, info
 
 
-class TileShaping(gym.Wrapper):
+class PotentialShaping(gym.Wrapper):
     """Potential-based shaping for learners only (Ng, Harada & Russell 1999): F = γΦ(s') − Φ(s), Φ = 0 at
     termination, in info["reward_shaping"], which the learners add (rtrrl.train.online.run_episodes). The
     reward this wrapper returns is the environment's, unchanged (returns, logs and evaluation stay comparable);
@@ -158,7 +158,7 @@ def make_carracing(
     shape_tiles: bool = True,
     shape_centre: bool = False,
 ) -> gym.Env:
-    """`shaping_gamma`: wrap in `TileShaping` with this γ (its tile term if `shape_tiles`, its centre term if
+    """`shaping_gamma`: wrap in `PotentialShaping` with this γ (its tile term if `shape_tiles`, its centre term if
     `shape_centre`); None: no shaping."""
     if renderer not in RENDERERS:
         raise ValueError(f"renderer must be 'fast' (rtrrl.envs.fast_carracing) or 'stock', got {renderer!r}")
@@ -169,7 +169,7 @@ def make_carracing(
     env = gym.make(env_id, render_mode=render_mode, max_episode_steps=max_episode_steps)
     env = CentrelinePenalty(ClipToBox(env), penalty_k)
     if shaping_gamma is not None and (shape_tiles or shape_centre):
-        env = TileShaping(env, shaping_gamma, tile=shape_tiles, centre_k=penalty_k if shape_centre else None)
+        env = PotentialShaping(env, shaping_gamma, tile=shape_tiles, centre_k=penalty_k if shape_centre else None)
     if shift_delta != 0.0:
         env = SteeringShift(env, shift_delta, shift_after_steps)
     return ScaleObservation(env) if scale else env

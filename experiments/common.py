@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 
 from rtrrl.cli import Flag, add_flags, add_params_arguments
+from rtrrl.runtime import pin_to_one_core
 from rtrrl.tasks import DEFAULT_TASK, TASKS
 
 RENDERER_FLAG = Flag("--renderer", "env.renderer", "CarRacing renderer: fast (ours: byte-identical frames, ≈ 3× "
@@ -73,6 +74,18 @@ def command_parser(doc: str) -> argparse.ArgumentParser:
     parser.add_argument("--task", choices=sorted(TASKS), default=DEFAULT_TASK)
     add_params_arguments(parser)
     return parser
+
+
+def add_cores_flag(parser: argparse.ArgumentParser) -> None:
+    """--all-cores: the command's process is pinned to one core unless given (`pin_unless_all_cores`)."""
+    parser.add_argument("--all-cores", action="store_true",
+                        help="use every core (default: one, so that the results do not depend on the core count)")
+
+
+def pin_unless_all_cores(args: argparse.Namespace) -> None:
+    """Pin the process to one core (rtrrl.runtime.pin_to_one_core) unless --all-cores; call before JAX computes."""
+    if not args.all_cores:
+        pin_to_one_core()
 
 
 def add_groups(parser: argparse.ArgumentParser, groups: dict[str, list[Flag]]) -> list[Flag]:

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from common import ENV_FLAGS, add_groups, command_parser
+from common import ENV_FLAGS, add_cores_flag, add_groups, command_parser, pin_unless_all_cores
 
 from rtrrl.cli import Flag, params_from_args
 from rtrrl.stages import run_evaluate
@@ -33,6 +33,7 @@ def parse_args(argv=None):
     parser.add_argument("--trajectories", type=Path, help=".npz with each episode's trajectory per step")
     parser.add_argument("--seed", type=int, default=0, help="LineTracking: noise seed")
     parser.add_argument("--log", type=Path, help="LineTracking: MCAP run log to write")
+    add_cores_flag(parser)
     parser.add_argument("--sample-seed", type=int, default=None,
                         help="sample the actions (what on-policy fine-tuning executes) with this seed instead of "
                              "taking the mode (the paper's evaluation)")
@@ -44,6 +45,7 @@ def parse_args(argv=None):
 
 def main(argv=None):
     args = parse_args(argv)
+    pin_unless_all_cores(args)
     summary = run_evaluate(args.params, TASKS[args.task], None, args.seed, checkpoint=args.checkpoint, out=args.out,
                            trajectories=args.trajectories, log=args.log, sample_seed=args.sample_seed)
     print(f"{summary['cell']}: median return {summary['median_return']:.1f} over {len(summary['episodes'])} episodes")

@@ -18,16 +18,16 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from common import ENV_FLAGS, FINETUNE_FLAGS, PPO_FLAGS, add_groups, command_parser
+from common import ENV_FLAGS, FINETUNE_FLAGS, PPO_FLAGS, add_cores_flag, add_groups, command_parser, pin_unless_all_cores
 
 from rtrrl.cli import Flag, params_from_args
-from rtrrl.runtime import pin_to_one_core
 from rtrrl.stages import SHIFTED, run_finetune
 from rtrrl.tasks import TASKS
 
 RUN_FLAGS = [
     Flag("--laps", "laps", "laps to drive"),
-    Flag("--track-seed", "env.finetune_track", "CarRacing track of every lap"),
+    Flag("--track-seed", "env.finetune_track", "CarRacing track of every lap (of lap 0 with --new-track-every-lap)"),
+    Flag("--new-track-every-lap", "env.new_track_every_lap", "CarRacing: lap k on track --track-seed + k"),
 ]
 SHIFT_FLAGS = [
     Flag("--shift-delta", "shift_delta", "steering offset δ_s (CarRacing: action units; LineTracking: rad); "
@@ -51,7 +51,7 @@ def parse_args(argv=None):
     parser.add_argument("--out", type=Path, required=True, help="run folder (laps.jsonl, state.npz, actor.eqx)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--summary", type=Path, help="JSON file for the lap summaries (DVC metrics)")
-    parser.add_argument("--all-cores", action="store_true", help="do not pin the process to one core")
+    add_cores_flag(parser)
     parser.add_argument("--algo", choices=["rtrrl", "ppo"], default="rtrrl", help="the fine-tuning algorithm")
     parser.add_argument("--sun", action="store_true",
                         help="LineTracking: a bright drifting patch and brightness flicker (the shift_sun stage)")
@@ -68,8 +68,7 @@ def parse_args(argv=None):
 def main(argv=None):
     args = parse_args(argv)
     task = TASKS[args.task]
-    if not args.all_cores:
-        pin_to_one_core()
+    pin_unless_all_cores(args)
     result = run_finetune(args.params, task, None, args.seed, stage=args.stage, checkpoint=args.checkpoint,
                           out=args.out, summary=args.summary)
     for lap in result["laps"]:

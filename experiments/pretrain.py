@@ -14,7 +14,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from common import RENDERER_FLAG, add_groups, command_parser
+from common import RENDERER_FLAG, add_cores_flag, add_groups, command_parser, pin_unless_all_cores
 
 from rtrrl.cells import CELLS
 from rtrrl.cli import Flag, params_from_args
@@ -83,6 +83,7 @@ def build_parser():
     parser.add_argument("--history", type=Path, help="JSON file for the per-epoch losses")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--cell", choices=sorted(CELLS), required=True)
+    add_cores_flag(parser)
     return parser, add_pretrain_arguments(parser)
 
 
@@ -96,6 +97,7 @@ def parse_args(argv=None):
 
 def main(argv=None):
     args = parse_args(argv)
+    pin_unless_all_cores(args)
     parser = build_parser()[0]
     try:
         result = run_pretrain(args.params, TASKS[args.task], args.cell, args.seed, demos=args.demos, out=args.out,

@@ -24,6 +24,8 @@ import os
 import sys
 from pathlib import Path
 
+from common import add_cores_flag, pin_unless_all_cores
+
 from rtrrl.config import ConfigError, flatten, load_params, params_to_dict
 from rtrrl.runtime import enable_compilation_cache
 from rtrrl.stages import EVALUATED, run_demos, run_evaluate, run_finetune, run_pretrain
@@ -89,6 +91,7 @@ def main(argv=None):
     parser.add_argument("--model", choices=list(EVALUATED), default="pretrained",
                         help="ppo: the PPO baseline's fine-tuned actor (CarRacing)")
     parser.add_argument("--params", type=Path, default=Path("params.yaml"))
+    add_cores_flag(parser)
     args = parser.parse_args(argv)
     task = TASKS[args.task]
     if args.stage not in task.stages:
@@ -100,6 +103,7 @@ def main(argv=None):
     except ConfigError as err:
         sys.exit(f"error: {err}")
     enable_compilation_cache(Path(os.environ.get("DVC_ROOT", ".")) / ".jax_cache")
+    pin_unless_all_cores(args)
     run_stage(args.stage, task, args.cell, args.seed, args.model, p, group_of(args.params))
 
 

@@ -272,7 +272,7 @@ def bench_carracing_finetune(laps: int, checkpoint: Path | None) -> tuple[list[d
             start = time.perf_counter()
             try:
                 summaries = rtrrl_finetune(env, spec, model, config, Path(folder), laps=count, seed=0,
-                                     track_seed=FINETUNE_SEED, summed_info=task.summed_info, record=task.record,
+                                     lap_track=lambda lap: FINETUNE_SEED, summed_info=task.summed_info, record=task.record,
                                      progress=False)
             finally:
                 env.close()

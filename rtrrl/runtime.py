@@ -31,6 +31,12 @@ def pin_to_one_core(core: int | None = None) -> int | None:
     """Restrict this process to one CPU core (by default the idlest one now, so that runs started side by side
     spread over the cores); returns the core, or None where affinity is unsupported.
 
+    It also makes the results independent of the machine's core count. XLA's CPU runtime splits a kernel's
+    work over a thread pool sized by the cores the process may use (no XLA flag changes that), and the
+    rounding follows the split: behaviour cloning of LrcSSM seed 1 on 2 cores and on 1 gave train losses that
+    differ from epoch 0 on (1.33528576 against 1.33528575), and after 20 epochs clones whose mode scored
+    653, 61, 767 against 637, 615, 741.
+
     A batch-1 RTRRL step is a chain of tiny XLA kernels. On a 2-core machine XLA's CPU runtime hands
     independent kernels to a second thread, and the hand-offs cost more than the kernels: pinned, an
     LrcSSM traced step (H = 64) measured 50 µs instead of 110 µs. Call before JAX runs its first

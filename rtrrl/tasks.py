@@ -59,7 +59,7 @@ class Task:
     make_env: Callable  # (params, *, shift=(δ_s, N_s) or None, sun=False, log=None, run=None) -> env
     selection: Callable  # (params, tracks, laps) -> (env, seeds): pretraining's closed-loop model selection
     eval_seeds: Callable  # (params, seed) -> the reset seed of each evaluation episode (None: go on)
-    finetune_track: Callable  # params -> the reset seed of every fine-tuning lap (None: go on)
+    finetune_track: Callable  # params -> (lap -> its reset seed), or None: the first lap from the run's seed, then go on
     evaluates_every_lap: Callable  # params -> whether fine-tuning evaluates the mode after every lap
     record: Callable  # (env, info) -> tuple of floats per step
     summed_info: tuple[str, ...]
@@ -120,6 +120,13 @@ def _carracing_episode_row(result: dict) -> dict:
             "mean_centre_distance": info.get("centre_distance", 0.0) / max(result["steps"], 1)}
 
 
+def _carracing_lap_track(env) -> Callable[[int], int]:
+    """Fine-tuning lap k's track: `env.finetune_track`, or `env.finetune_track + k` (`env.new_track_every_lap`)."""
+    if env.new_track_every_lap:
+        return lambda lap: env.finetune_track + lap
+    return lambda lap: env.finetune_track
+
+
 def _carracing_totals(rows: list[dict]) -> dict:
     return {"median_return_standard": float(np.median([r["return_standard"] for r in rows]))}
 
@@ -133,7 +140,7 @@ CARRACING = Task(
     make_env=_carracing_env,
     selection=lambda p, tracks, laps: (carracing.make_carracing(renderer=p.env.renderer), list(tracks)),
     eval_seeds=lambda p, seed: list(p.env.eval_tracks),
-    finetune_track=lambda p: p.env.finetune_track,
+    finetune_track=lambda p: _carracing_lap_track(p.env),
     evaluates_every_lap=lambda p: p.env.eval_every_lap,
     record=carracing.trajectory_point,
     summed_info=("reward_standard", "centre_distance", "steering_shifted"),

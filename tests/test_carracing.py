@@ -2,6 +2,8 @@
 
 import dataclasses
 import json
+import os
+import subprocess
 import sys
 from pathlib import Path
 
@@ -19,7 +21,8 @@ from rtrrl.tasks import TASKS
 from rtrrl.train.lap_run import rtrrl_finetune
 from rtrrl.train.ppo import PPOConfig, ppo_finetune
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "experiments"))
 import demos as demos_cmd  # noqa: E402
 import evaluate as evaluate_cmd  # noqa: E402
 import finetune as finetune_cmd  # noqa: E402
@@ -108,7 +111,7 @@ def test_pipeline_demos_pretrain_evaluate_finetune_resume(tmp_path):
     demos = tmp_path / "demos"
     demos_cmd.main(["--out", str(demos), "--episodes", "2", "--frames", "80"])
     ckpt = tmp_path / "lru_0.eqx"
-    pretrain_cmd.main(["--demos", str(demos), "--cell", "lru", "--hidden", "8", "--out", str(ckpt), "--epochs", "2",
+    pretrain_cmd.main(["--all-cores", "--demos", str(demos), "--cell", "lru", "--hidden", "8", "--out", str(ckpt), "--epochs", "2",
                        "--seq-len", "16", "--history", str(tmp_path / "history.json")])
     history = json.loads((tmp_path / "history.json").read_text())
     assert len(history) == 2 and all(np.isfinite(row["val_loss"]) for row in history)
@@ -117,14 +120,14 @@ def test_pipeline_demos_pretrain_evaluate_finetune_resume(tmp_path):
     with pytest.raises(CheckpointError, match="written for cell='lru', but cell='lrcssm'"):
         load_model(ckpt, expect={"cell": "lrcssm"})
 
-    evaluate_cmd.main(["--checkpoint", str(ckpt), "--out", str(tmp_path / "eval.json"), "--tracks", "10001",
+    evaluate_cmd.main(["--all-cores", "--checkpoint", str(ckpt), "--out", str(tmp_path / "eval.json"), "--tracks", "10001",
                        "--lap-steps", "30", "--trajectories", str(tmp_path / "traj.npz")])
     ev = json.loads((tmp_path / "eval.json").read_text())
     assert ev["episodes"][0]["steps"] == 30 and np.isfinite(ev["median_return"])
     assert np.load(tmp_path / "traj.npz")["episode_0"].shape == (30, 7)
     actions = lambda file: np.load(file)["episode_0"][:, 4:]  # steer, gas, brake applied
     for name, extra in (("mode2", []), ("sampled", ["--sample-seed", "1"])):
-        evaluate_cmd.main(["--checkpoint", str(ckpt), "--out", str(tmp_path / f"{name}.json"), "--tracks", "10001",
+        evaluate_cmd.main(["--all-cores", "--checkpoint", str(ckpt), "--out", str(tmp_path / f"{name}.json"), "--tracks", "10001",
                            "--lap-steps", "30", "--trajectories", str(tmp_path / f"{name}.npz"), *extra])
     assert json.loads((tmp_path / "sampled.json").read_text())["actions"] == "sampled (seed 1)"
     np.testing.assert_array_equal(actions(tmp_path / "mode2.npz"), actions(tmp_path / "traj.npz"))  # the mode
@@ -167,7 +170,7 @@ def test_pipeline_demos_pretrain_evaluate_finetune_resume(tmp_path):
                        "--actor-lr", "1e-4", "--critic-lr", "1e-3", "--eval-every-lap",
                        "--set", "env.eval_tracks=[10001, 10002]", "--all-cores"])
     laps = [json.loads(line) for line in (every / "laps.jsonl").read_text().splitlines()]
-    evaluate_cmd.main(["--checkpoint", str(every / "actor.eqx"), "--out", str(tmp_path / "every.json"),
+    evaluate_cmd.main(["--all-cores", "--checkpoint", str(every / "actor.eqx"), "--out", str(tmp_path / "every.json"),
                        "--tracks", "10001", "10002", "--lap-steps", "25"])
     after = json.loads((tmp_path / "every.json").read_text())
     assert [len(lap["eval_returns"]) for lap in laps] == [2, 2] and laps[0]["eval_returns"] != laps[1]["eval_returns"]
@@ -181,7 +184,7 @@ def test_pipeline_demos_pretrain_evaluate_finetune_resume(tmp_path):
     steps[0] = 0
     with pytest.raises(KeyboardInterrupt):
         ppo_finetune(make_carracing(max_episode_steps=25), spec, model,
-                     PPOConfig(actor_lr=1e-3, critic_lr=1e-3, chunk=8), tmp_path / "ppo", laps=3, track_seed=FINETUNE_SEED, summed_info=TASKS["carracing"].summed_info,
+                     PPOConfig(actor_lr=1e-3, critic_lr=1e-3, chunk=8), tmp_path / "ppo", laps=3, lap_track=lambda lap: FINETUNE_SEED, summed_info=TASKS["carracing"].summed_info,
                      record=dies_in_lap_two, summarise_trace=TASKS["carracing"].summarise_trace, progress=False)
     finetune_cmd.main(ppo_argv + ["--out", str(tmp_path / "ppo")])
     untimed = lambda folder: [{k: v for k, v in json.loads(line).items() if not k.endswith("_seconds")}
@@ -345,3 +348,51 @@ def test_with_tile_shaping_the_learner_gets_the_shaped_reward_and_the_lap_log_th
     assert len(recorder.rewards) == 120
     assert sum(recorder.rewards) == pytest.approx(lap["return"] + lap["reward_shaping"], rel=1e-6)
     assert abs(lap["reward_shaping"]) > 1.0  # the shaping did act
+
+
+def test_new_track_every_lap_drives_lap_k_on_track_seed_plus_k_also_after_a_resume(tmp_path):
+    """params env.new_track_every_lap: lap k starts where track finetune_track + k starts; without it every lap
+    starts on finetune_track (read off each lap's first trajectory point, the car's position)."""
+    from rtrrl.model import ModelSpec
+    from rtrrl.policy import action_scale
+
+    task = TASKS["carracing"]
+    spec = ModelSpec("lru", 4, action_scale(task.action_low, task.action_high), (96, 96, 3))
+    save_model(tmp_path / "m.eqx", spec, spec.build(jax.random.PRNGKey(0)))
+    common = ["--checkpoint", str(tmp_path / "m.eqx"), "--lap-steps", "3", "--track-seed", "20010",
+              "--no-eval-every-lap", "--all-cores"]
+    finetune_cmd.main(common + ["--out", str(tmp_path / "new"), "--laps", "2", "--new-track-every-lap"])
+    finetune_cmd.main(common + ["--out", str(tmp_path / "new"), "--laps", "3", "--new-track-every-lap"])  # resumes
+    finetune_cmd.main(common + ["--out", str(tmp_path / "same"), "--laps", "2"])
+
+    def start(track: int) -> np.ndarray:
+        env = make_carracing(max_episode_steps=3)
+        env.reset(seed=track)
+        _, _, _, _, info = env.step(np.zeros(3))
+        point = np.asarray(trajectory_point(env, info)[:2])
+        env.close()
+        return point
+
+    first_points = lambda run: [np.load(tmp_path / run / "laps.npz")[f"lap_{k:03d}"][0, :2] for k in range(3 if run == "new" else 2)]
+    new, same = first_points("new"), first_points("same")
+    for k, point in enumerate(new):
+        np.testing.assert_allclose(point, start(20010 + k), atol=0.5)  # one step of a different action
+    assert np.linalg.norm(new[1] - new[0]) > 1.0 and np.linalg.norm(new[2] - new[1]) > 1.0  # different tracks
+    for point in same:
+        np.testing.assert_allclose(point, start(20010), atol=0.5)
+
+
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2 if hasattr(os, "sched_getaffinity") else True,
+                    reason="needs two cores to compare against one")
+def test_behaviour_cloning_gives_the_same_model_on_one_core_and_on_two(tmp_path):
+    """The commands pin themselves to one core (unless --all-cores): XLA splits a kernel's work over the cores
+    the process may use, and the rounding follows the split, so unpinned weights depend on the core count."""
+    demos_cmd.main(["--out", str(tmp_path / "demos"), "--episodes", "1", "--frames", "60"])
+    weights = {}
+    for name, prefix in (("one", ["taskset", "-c", "0"]), ("two", [])):
+        subprocess.run([*prefix, sys.executable, str(ROOT / "experiments" / "pretrain.py"), "--demos",
+                        str(tmp_path / "demos"), "--cell", "lrcssm", "--hidden", "8", "--epochs", "1", "--seq-len", "16",
+                        "--no-keep-best", "--out", str(tmp_path / f"{name}.eqx")], check=True, capture_output=True)
+        model = load_model(tmp_path / f"{name}.eqx")[1]
+        weights[name] = [np.asarray(leaf) for leaf in jax.tree.leaves(model) if hasattr(leaf, "shape")]
+    assert all(np.array_equal(a, b) for a, b in zip(weights["one"], weights["two"], strict=True))

@@ -39,14 +39,14 @@ def test_linetracking_demos_pretrain_evaluate_finetune_with_a_killed_run(tmp_pat
     assert json.loads((demos / "session_001" / "session.json").read_text())["driver"] == "wobbly"
 
     ckpt = tmp_path / "bc.eqx"
-    pretrain_cmd.main(["--task", "linetracking", "--demos", str(demos), "--cell", "lrcssm", "--hidden", "8",
+    pretrain_cmd.main(["--all-cores", "--task", "linetracking", "--demos", str(demos), "--cell", "lrcssm", "--hidden", "8",
                        "--latent", "8", "--epochs", "2", "--seq-len", "16", "--out", str(ckpt),
                        "--history", str(tmp_path / "history.json")])
     spec, model, _ = load_model(ckpt, expect={"cell": "lrcssm", "obs_shape": (64, 128, 2)})
     assert spec.obs_max == 1.0 and spec.action_scale == (1.0, 1.0, 1.0)
     assert all(np.isfinite(r["val_loss"]) for r in json.loads((tmp_path / "history.json").read_text()))
 
-    evaluate_cmd.main(["--task", "linetracking", "--checkpoint", str(ckpt), "--out", str(tmp_path / "eval.json"),
+    evaluate_cmd.main(["--all-cores", "--task", "linetracking", "--checkpoint", str(ckpt), "--out", str(tmp_path / "eval.json"),
                        "--laps", "2", "--max-lap-steps", "60", "--log", str(tmp_path / "eval.mcap"),
                        "--trajectories", str(tmp_path / "traj.npz")])
     ev = json.loads((tmp_path / "eval.json").read_text())

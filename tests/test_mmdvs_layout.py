@@ -216,7 +216,7 @@ def test_pretrain_stops_on_a_bad_demo_file_with_one_line_and_exit_code_1(tmp_pat
         corrupt_first_member(bad)
         field = "obs"
     with pytest.raises(SystemExit) as exit_:
-        pretrain_cmd.main(["--task", task, "--demos", str(tmp_path), "--cell", "lru", "--out", str(tmp_path / "m.eqx")])
+        pretrain_cmd.main(["--all-cores", "--task", task, "--demos", str(tmp_path), "--cell", "lru", "--out", str(tmp_path / "m.eqx")])
     err = capsys.readouterr().err
     assert exit_.value.code == 1 and err.count("\n") == 1 and "Traceback" not in err
     assert re.fullmatch(rf"\S+: {re.escape(str(bad))}: field '{field}' [^\n]+\n", err), err  # prog: file: field …
@@ -226,7 +226,7 @@ def test_pretrain_stops_on_demonstrations_shorter_than_a_window_with_one_line(tm
     for t in range(6):
         real_frame(tmp_path / f"{t:06d}.npz", np.zeros((64, 128, 2), np.uint8), action=(0.0,))
     with pytest.raises(SystemExit) as exit_:
-        pretrain_cmd.main(["--task", "linetracking", "--demos", str(tmp_path), "--cell", "lru", "--seq-len", "8",
+        pretrain_cmd.main(["--all-cores", "--task", "linetracking", "--demos", str(tmp_path), "--cell", "lru", "--seq-len", "8",
                            "--out", str(tmp_path / "m.eqx")])
     err = capsys.readouterr().err
     assert exit_.value.code == 1 and err.count("\n") == 1 and "Traceback" not in err
@@ -242,7 +242,7 @@ def test_a_fake_mmdvs_lf_recording_in_the_real_layout_pretrains(tmp_path):
         real_frame(demos / f"{t:06d}.npz", time_surface(rng), mask=rng.random((128, 256, 1)) < 0.9,
                    action=(np.sin(t / 5) * 0.5,))
     ckpt = tmp_path / "bc.eqx"
-    pretrain_cmd.main(["--task", "linetracking", "--demos", str(demos), "--cell", "lru", "--hidden", "4",
+    pretrain_cmd.main(["--all-cores", "--task", "linetracking", "--demos", str(demos), "--cell", "lru", "--hidden", "4",
                        "--latent", "4", "--epochs", "1", "--seq-len", "8", "--batch-size", "2", "--no-keep-best",
                        "--val-fraction", "0.2", "--out", str(ckpt), "--history", str(tmp_path / "history.json")])
     spec, _, meta = load_model(ckpt, expect={"cell": "lru", "obs_shape": (64, 128, 2)})

@@ -33,7 +33,7 @@ def checkpoints(tmp_path_factory):
 
     folder = tmp_path_factory.mktemp("sweep")
     demos_cmd.main(["--out", str(folder / "demos"), "--episodes", "2", "--frames", "48"])
-    pretrain_cmd.main(["--demos", str(folder / "demos"), "--cell", "lru", "--hidden", "8", "--latent", "8",
+    pretrain_cmd.main(["--all-cores", "--demos", str(folder / "demos"), "--cell", "lru", "--hidden", "8", "--latent", "8",
                        "--out", str(folder / "ckpt/lru_0.eqx"), "--epochs", "1", "--seq-len", "16"])
     return folder / "ckpt"
 

@@ -194,7 +194,7 @@ def run_laps(
     *,
     laps: int,
     seed: int = 0,
-    track_seed: int | None = None,
+    lap_track: Callable[[int], int] | None = None,
     summed_info: tuple[str, ...] = (),
     record: Callable | None = None,
     summarise_trace: Callable | None = None,
@@ -204,8 +204,8 @@ def run_laps(
     progress: bool = True,
 ) -> list[dict]:
     """Fine-tune `model`'s actor with `algorithm` for `laps` laps (resuming from `folder`); returns all lap
-    summaries. The first lap starts from `env.reset(seed=seed)` (`track_seed` when set), every later one
-    from `env.reset(seed=track_seed)`.
+    summaries. Lap k starts from `env.reset(seed=lap_track(k))`; without `lap_track` the first lap (of this
+    process) starts from `env.reset(seed=seed)` and every later one goes on (`env.reset()`).
 
     `step_counter(env)` returns an object with a `total_steps` attribute to restore on resume (the steering
     shift counts steps across laps); `on_lap(summary)` is called after each lap is checkpointed.
@@ -215,14 +215,19 @@ def run_laps(
     run = LapRun(folder, laps, env=env, step_counter=step_counter, desc=f"{algorithm.stage} {spec.cell}",
                  on_lap=on_lap, progress=progress, summarise_trace=summarise_trace)
     driver = algorithm.driver(spec, model, seed, run.buffers)
-    first = seed if track_seed is None else track_seed
+    done = len(run.summaries)
+
+    def reset_seed(i: int) -> int | None:  # i: the episode of this process; done + i: the lap
+        if lap_track is not None:
+            return lap_track(done + i)
+        return seed if i == 0 else None
 
     def lap_done(i, summary, log):
         extra = evaluate_lap(driver.actor) if evaluate_lap is not None else {}
         run.lap_done({**summary, **extra}, log.trace, driver.buffers)
 
     if run.remaining > 0:
-        run_episodes(env, driver, lambda i: first if i == 0 else track_seed, episodes=run.remaining,
+        run_episodes(env, driver, reset_seed, episodes=run.remaining,
                      summed_info=summed_info, record=record, on_episode=lap_done)
     return run.finish(spec, model, driver.actor, {"stage": algorithm.stage, "seed": seed})
 

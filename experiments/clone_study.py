@@ -236,8 +236,8 @@ def main(argv=None):
     cores = context.Queue()
     for i in range(args.jobs):
         cores.put(i)
-    pinned = dict(initializer=pin_worker, initargs=(cores,)) if args.jobs > 1 else {}
-    with ProcessPoolExecutor(max(args.jobs, 1), mp_context=context, **pinned) as pool:
+    # every worker pinned, even the only one: results must not depend on the core count (rtrrl.runtime)
+    with ProcessPoolExecutor(max(args.jobs, 1), mp_context=context, initializer=pin_worker, initargs=(cores,)) as pool:
         futures = [pool.submit(run_one, cell, seed, args) for cell, seed in todo]
         for future in tqdm(futures, desc="clone study", unit="run"):
             r = future.result()

@@ -18,13 +18,11 @@ from __future__ import annotations
 import argparse
 import json
 import time
-from concurrent.futures import ProcessPoolExecutor
-from multiprocessing import get_context
 from pathlib import Path
 
 import numpy as np
 
-from common import PENALTY_K_FLAG, add_groups
+from common import PENALTY_K_FLAG, add_groups, pinned_pool
 from pretrain import add_pretrain_arguments, options_of
 
 from rtrrl.cells import CELLS
@@ -106,13 +104,6 @@ def episode_row(result: dict) -> dict:
             "return_standard": result["info"].get("reward_standard", 0.0),
             "lap_finished": bool(result["info"].get("lap_finished", 0.0)),
             "steps": result["steps"], "sigma": result["sigma"], **trace_summary(result["trace"])}
-
-
-def pin_worker(cores) -> None:
-    """Pool initializer: each worker takes its own core (workers that pick the idlest core at once pick the same)."""
-    from rtrrl.runtime import pin_to_one_core
-
-    pin_to_one_core(cores.get())
 
 
 def run_one(cell: str, seed: int, args: argparse.Namespace) -> dict:
@@ -232,12 +223,7 @@ def main(argv=None):
     todo = [(c, s) for c in args.cells for s in args.seeds if not (args.out / "runs" / f"{c}_{s}.json").exists()]
     from tqdm import tqdm
 
-    context = get_context("spawn")
-    cores = context.Queue()
-    for i in range(args.jobs):
-        cores.put(i)
-    # every worker pinned, even the only one: results must not depend on the core count (rtrrl.runtime)
-    with ProcessPoolExecutor(max(args.jobs, 1), mp_context=context, initializer=pin_worker, initargs=(cores,)) as pool:
+    with pinned_pool(args.jobs) as pool:  # every worker pinned: results must not depend on the core count
         futures = [pool.submit(run_one, cell, seed, args) for cell, seed in todo]
         for future in tqdm(futures, desc="clone study", unit="run"):
             r = future.result()

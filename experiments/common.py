@@ -4,6 +4,8 @@ groups, and the parser start every command shares."""
 from __future__ import annotations
 
 import argparse
+from concurrent.futures import ProcessPoolExecutor
+from multiprocessing import get_context
 
 from rtrrl.cli import Flag, add_flags, add_params_arguments
 from rtrrl.runtime import pin_to_one_core
@@ -86,6 +88,20 @@ def pin_unless_all_cores(args: argparse.Namespace) -> None:
     """Pin the process to one core (rtrrl.runtime.pin_to_one_core) unless --all-cores; call before JAX computes."""
     if not args.all_cores:
         pin_to_one_core()
+
+
+def _pin_worker(cores) -> None:
+    """Pool initializer: each worker takes its own core (workers that pick the idlest core at once pick the same)."""
+    pin_to_one_core(cores.get())
+
+
+def pinned_pool(jobs: int) -> ProcessPoolExecutor:
+    """`jobs` spawned worker processes side by side, each pinned to a core of its own (even the only one)."""
+    context = get_context("spawn")
+    cores = context.Queue()
+    for i in range(max(jobs, 1)):
+        cores.put(i)
+    return ProcessPoolExecutor(max(jobs, 1), mp_context=context, initializer=_pin_worker, initargs=(cores,))
 
 
 def add_groups(parser: argparse.ArgumentParser, groups: dict[str, list[Flag]]) -> list[Flag]:

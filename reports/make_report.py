@@ -31,6 +31,7 @@ from rtrrl.checkpoint import load_model  # noqa: E402
 from rtrrl.config import ConfigError, load_params  # noqa: E402
 from rtrrl.logs.laps import segment_laps  # noqa: E402
 from rtrrl.logs.reader import read_run_log  # noqa: E402
+from rtrrl.paper import CARRACING_AFTER_FINETUNING  # noqa: E402
 from rtrrl.tasks import TASKS, Task  # noqa: E402
 
 from centreline_table import centreline_lines  # noqa: E402
@@ -373,12 +374,6 @@ PAPER_CARRACING_SHIFT = {"lrcssm": ("−362.68 ± 243.39", "−390.99 ± 164.79"
                          "ctrnn": ("−229.50 ± 315.11", "−422.73 ± 390.61", "143.16 ± 502.11")}
 
 
-#: The paper's CarRacing evaluation rewards after 10 laps of fine-tuning (its table "PPO fine-tuning results on
-#: the CarRacing environment in comparison to RTRRL"), mean ± std per cell.
-PAPER_CARRACING = {
-    "RTRRL": {"lrcssm": (775.35, 58.93), "lru": (787.76, 58.90), "ctrnn": (747.79, 26.61)},
-    "PPO": {"lrcssm": (523.21, 146.94), "lru": (826.67, 48.50), "ctrnn": (-104.43, 280.85)},
-}
 
 
 def summary_lines(cells: list[str], ours: dict[str, dict[str, list[float]]], lt_shift: list[dict] = ()) -> list[str]:
@@ -388,7 +383,7 @@ def summary_lines(cells: list[str], ours: dict[str, dict[str, list[float]]], lt_
              "CarRacing, evaluation reward after fine-tuning (mode action); ours: mean ± std [median] over tracks × "
              "seeds, gap = ours − paper (means).", "",
              "| headline | paper | ours | gap |", "|---|---|---|---|"]
-    for algorithm, paper in PAPER_CARRACING.items():
+    for algorithm, paper in CARRACING_AFTER_FINETUNING.items():
         for cell in cells:
             values = ours[algorithm].get(cell) or []
             mean, std = paper.get(cell, (np.nan, np.nan))

@@ -24,6 +24,7 @@ import numpy as np
 
 from common import PENALTY_K_FLAG, add_groups, pinned_pool
 from pretrain import add_pretrain_arguments, options_of
+from study_folder import check_resumable, load_runs, quartiles, save_run, todo
 
 from rtrrl.cells import CELLS
 from rtrrl.cli import add_params_arguments, params_from_args
@@ -60,24 +61,6 @@ def study_settings(args: argparse.Namespace) -> dict:
     driver = asdict(AverageHumanDriver(seed=args.driver_seed))
     driver.pop("rng", None)
     return {k: v for k, v in settings(args).items() if k not in RESUMABLE} | {"driver": json.loads(json.dumps(driver))}
-
-
-def check_resumable(out: Path, settings: dict) -> None:
-    """Runs in OUT resume only under the settings that made them; anything else is a new study."""
-    path = out / "settings.json"
-    if not path.exists():
-        if (out / "runs").exists() or (out / "demos").exists():
-            raise SystemExit(f"{out} holds runs or demos but no settings.json: they cannot be resumed safely; "
-                             f"delete {out}/runs and {out}/demos or choose another --out")
-        out.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(settings, indent=1))
-        return
-    stored = json.loads(path.read_text())
-    changed = [f"{k}: {stored.get(k)!r} there, {settings.get(k)!r} now" for k in sorted(set(stored) | set(settings))
-               if stored.get(k) != settings.get(k)]
-    if changed:
-        raise SystemExit(f"{path} was made with other settings (" + "; ".join(changed)
-                         + f"): choose another --out, or delete {out} to start this study again")
 
 
 def demo_sigma(model, policy, episodes) -> list[float]:
@@ -137,15 +120,7 @@ def run_one(cell: str, seed: int, args: argparse.Namespace) -> dict:
     result = {"cell": cell, "seed": seed, "history": history, "demo_sigma": demo_sigma(model, spec.policy, episodes),
               "mode": [episode_row(r) for r in mode], "sampled": [episode_row(r) for r in sampled],
               "bc_seconds": trained - started, "eval_seconds": time.perf_counter() - trained}
-    path = args.out / "runs" / f"{cell}_{seed}.json"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(result, indent=1))
-    return result
-
-
-def _quartiles(values) -> str:
-    q1, med, q3 = np.percentile(values, [25, 50, 75])
-    return f"{med:.1f} [{q1:.1f}, {q3:.1f}]"
+    return save_run(args.out, result)
 
 
 def summarise(runs: list[dict], cells: list[str]) -> tuple[dict, str]:
@@ -174,8 +149,8 @@ def summarise(runs: list[dict], cells: list[str]) -> tuple[dict, str]:
             }
             summary[f"{cell}/{policy}"] = row
             lines.append(
-                f"| {cell} | {policy} | {_quartiles([e['return'] for e in eps])} | "
-                f"{_quartiles([e['return_standard'] for e in eps])} | {row['median_tracks_finished']:.0f} of "
+                f"| {cell} | {policy} | {quartiles([e['return'] for e in eps])} | "
+                f"{quartiles([e['return_standard'] for e in eps])} | {row['median_tracks_finished']:.0f} of "
                 f"{len(mine[0][policy])} | {row['off_road_fraction']:.2f} | {row['mean_speed']:.1f} | "
                 + ", ".join(f"{s:.2f}" for s in row["sigma"]) + " |"
             )
@@ -220,17 +195,17 @@ def main(argv=None):
     check_resumable(args.out, study_settings(args))
     if not (args.out / "demos").exists():
         record_demos(args.out / "demos", args.demo_episodes, args.demo_frames, args.driver_seed)
-    todo = [(c, s) for c in args.cells for s in args.seeds if not (args.out / "runs" / f"{c}_{s}.json").exists()]
+    missing = todo(args.out, args.cells, args.seeds)
     from tqdm import tqdm
 
     with pinned_pool(args.jobs) as pool:  # every worker pinned: results must not depend on the core count
-        futures = [pool.submit(run_one, cell, seed, args) for cell, seed in todo]
+        futures = [pool.submit(run_one, cell, seed, args) for cell, seed in missing]
         for future in tqdm(futures, desc="clone study", unit="run"):
             r = future.result()
             tqdm.write(f"{r['cell']} seed {r['seed']}: mode " + ", ".join(f"{e['return']:.1f}" for e in r["mode"])
                        + "; sampled " + ", ".join(f"{e['return']:.1f}" for e in r["sampled"])
                        + f" (BC {r['bc_seconds']:.0f} s, eval {r['eval_seconds']:.0f} s)")
-    runs = [json.loads((args.out / "runs" / f"{c}_{s}.json").read_text()) for c in args.cells for s in args.seeds]
+    runs = load_runs(args.out, args.cells, args.seeds)
     summary, table = summarise(runs, args.cells)
     wall = time.perf_counter() - started
     summary["settings"] = settings(args)
@@ -238,7 +213,7 @@ def main(argv=None):
     (args.out / "clone_study.json").write_text(json.dumps(summary, indent=1))
     (args.out / "clone_study.md").write_text(table + "\n")
     print(table)
-    print(f"wall time {wall / 60:.1f} min ({len(todo)} runs, {args.jobs} jobs)")
+    print(f"wall time {wall / 60:.1f} min ({len(missing)} runs, {args.jobs} jobs)")
 
 
 if __name__ == "__main__":

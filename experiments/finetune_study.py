@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 from common import pinned_pool
+from study_folder import check_resumable, load_runs, quartiles, save_run, todo
 from tqdm import tqdm
 
 from rtrrl.cells import CELLS
@@ -52,15 +53,7 @@ def run_one(cell: str, seed: int, args: argparse.Namespace) -> dict:
                              out=Path(folder) / "after.json")
     row = {"cell": cell, "seed": seed, "before": before["episodes"], "after": after["episodes"],
            "laps": result["laps"], "seconds": time.perf_counter() - started}
-    path = args.out / "runs" / f"{cell}_{seed}.json"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(row, indent=1))
-    return row
-
-
-def _quartiles(values) -> str:
-    q1, med, q3 = np.percentile(values, [25, 50, 75])
-    return f"{med:.1f} [{q1:.1f}, {q3:.1f}]"
+    return save_run(args.out, row)
 
 
 def summarise(runs: list[dict], cells: list[str], algo: str) -> tuple[dict, str]:
@@ -83,7 +76,7 @@ def summarise(runs: list[dict], cells: list[str], algo: str) -> tuple[dict, str]
                          "median_after": float(np.median(returns["after"])), "delta_median": delta,
                          "seeds_improved": int(rose), "speed_before": speed["before"], "speed_after": speed["after"],
                          "returns_before": returns["before"], "returns_after": returns["after"]}
-        lines.append(f"| {cell} | {_quartiles(returns['before'])} | {_quartiles(returns['after'])} | {delta:+.1f} | "
+        lines.append(f"| {cell} | {quartiles(returns['before'])} | {quartiles(returns['after'])} | {delta:+.1f} | "
                      f"{rose} of {len(mine)} | {speed['before']:.0f} → {speed['after']:.0f} | {mean:.1f} ± {std:.1f} |")
     return summary, "\n".join(lines)
 
@@ -125,34 +118,25 @@ def parse_args(argv=None) -> argparse.Namespace:
     return args
 
 
-def check_resumable(out: Path, settings: dict) -> None:
-    """A study folder holds one recipe: refuse to add runs under another."""
-    path = out / "settings.json"
-    if path.exists() and json.loads(path.read_text()) != settings:
-        raise SystemExit(f"error: {out} holds a study with other settings ({path}); use another --out")
-    out.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(settings, indent=1))
-
-
 def main(argv=None):
     args = parse_args(argv)
     started = time.perf_counter()
     check_resumable(args.out, {"algo": args.algo, "checkpoints": str(args.checkpoints),
                                "params": params_to_dict(args.params)})
-    todo = [(c, s) for c in args.cells for s in args.seeds if not (args.out / "runs" / f"{c}_{s}.json").exists()]
+    missing = todo(args.out, args.cells, args.seeds)
     with pinned_pool(args.jobs) as pool:
-        futures = [pool.submit(run_one, cell, seed, args) for cell, seed in todo]
+        futures = [pool.submit(run_one, cell, seed, args) for cell, seed in missing]
         for future in tqdm(futures, desc="fine-tuning study", unit="run"):
             r = future.result()
             tqdm.write(f"{r['cell']} seed {r['seed']}: " + ", ".join(f"{e['return']:.0f}" for e in r["before"]) + " → "
                        + ", ".join(f"{e['return']:.0f}" for e in r["after"]) + f" ({r['seconds']:.0f} s)")
-    runs = [json.loads((args.out / "runs" / f"{c}_{s}.json").read_text()) for c in args.cells for s in args.seeds]
+    runs = load_runs(args.out, args.cells, args.seeds)
     summary, table = summarise(runs, args.cells, args.algo)
     wall = time.perf_counter() - started
     (args.out / "finetune_study.json").write_text(json.dumps({**summary, "wall_seconds_this_invocation": wall}, indent=1))
     (args.out / "finetune_study.md").write_text(table + "\n")
     print(table)
-    print(f"wall time {wall / 60:.1f} min ({len(todo)} runs, {args.jobs} jobs)")
+    print(f"wall time {wall / 60:.1f} min ({len(missing)} runs, {args.jobs} jobs)")
 
 
 if __name__ == "__main__":

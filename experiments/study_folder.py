@@ -1,0 +1,54 @@
+"""A resumable study folder, shared by the clone study and the fine-tuning study: OUT/settings.json holds the
+settings every run in it was made with, and OUT/runs/CELL_SEED.json each finished (cell, seed) run."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+
+def check_resumable(out: Path, settings: dict) -> None:
+    """Runs in OUT resume only under the settings that made them; anything else is a new study."""
+    path = out / "settings.json"
+    if not path.exists():
+        if (out / "runs").exists() or (out / "demos").exists():
+            raise SystemExit(f"{out} holds runs or demos but no settings.json: they cannot be resumed safely; "
+                             f"delete {out}/runs and {out}/demos or choose another --out")
+        out.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(settings, indent=1))
+        return
+    stored = json.loads(path.read_text())
+    changed = [f"{k}: {stored.get(k)!r} there, {settings.get(k)!r} now" for k in sorted(set(stored) | set(settings))
+               if stored.get(k) != settings.get(k)]
+    if changed:
+        raise SystemExit(f"{path} was made with other settings (" + "; ".join(changed)
+                         + f"): choose another --out, or delete {out} to start this study again")
+
+
+def run_file(out: Path, cell: str, seed: int) -> Path:
+    return out / "runs" / f"{cell}_{seed}.json"
+
+
+def save_run(out: Path, row: dict) -> dict:
+    """Write a finished run (a dict with "cell" and "seed"); returns it."""
+    path = run_file(out, row["cell"], row["seed"])
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(row, indent=1))
+    return row
+
+
+def todo(out: Path, cells: list[str], seeds: list[int]) -> list[tuple[str, int]]:
+    """The (cell, seed) runs not finished yet."""
+    return [(c, s) for c in cells for s in seeds if not run_file(out, c, s).exists()]
+
+
+def load_runs(out: Path, cells: list[str], seeds: list[int]) -> list[dict]:
+    return [json.loads(run_file(out, c, s).read_text()) for c in cells for s in seeds]
+
+
+def quartiles(values) -> str:
+    """'median [q1, q3]'."""
+    q1, med, q3 = np.percentile(values, [25, 50, 75])
+    return f"{med:.1f} [{q1:.1f}, {q3:.1f}]"

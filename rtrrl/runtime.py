@@ -34,7 +34,7 @@ def pin_to_one_core(core: int | None = None) -> int | None:
     It also makes the results independent of the machine's core count. XLA's CPU runtime splits a kernel's
     work over a thread pool sized by the cores the process may use (no XLA flag changes that), and the
     rounding follows the split: behaviour cloning of LrcSSM seed 1 on 2 cores and on 1 gave train losses that
-    differ from epoch 0 on (1.33528576 against 1.33528575), and after 20 epochs clones whose mode scored
+    differ from epoch 0 on (1.3352857615 against 1.3352857580), and after 20 epochs clones whose mode scored
     653, 61, 767 against 637, 615, 741.
 
     A batch-1 RTRRL step is a chain of tiny XLA kernels. On a 2-core machine XLA's CPU runtime hands

@@ -8,7 +8,7 @@ from concurrent.futures import ProcessPoolExecutor
 from multiprocessing import get_context
 
 from rtrrl.cli import Flag, add_flags, add_params_arguments
-from rtrrl.runtime import pin_to_one_core
+from rtrrl.runtime import exit_with_parent, pin_to_one_core
 from rtrrl.tasks import DEFAULT_TASK, TASKS
 
 RENDERER_FLAG = Flag("--renderer", "env.renderer", "CarRacing renderer: fast (ours: byte-identical frames, ≈ 3× "
@@ -91,7 +91,9 @@ def pin_unless_all_cores(args: argparse.Namespace) -> None:
 
 
 def _pin_worker(cores) -> None:
-    """Pool initializer: each worker takes its own core (workers that pick the idlest core at once pick the same)."""
+    """Pool initializer: each worker takes its own core (workers that pick the idlest core at once pick the same)
+    and ends with the study that spawned it."""
+    exit_with_parent()
     pin_to_one_core(cores.get())
 
 

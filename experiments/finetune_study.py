@@ -121,8 +121,7 @@ def parse_args(argv=None) -> argparse.Namespace:
 def main(argv=None):
     args = parse_args(argv)
     started = time.perf_counter()
-    check_resumable(args.out, {"algo": args.algo, "checkpoints": str(args.checkpoints),
-                               "params": params_to_dict(args.params)})
+    check_resumable(args.out, {"algo": args.algo, "params": params_to_dict(args.params)})  # the recipe
     missing = todo(args.out, args.cells, args.seeds)
     with pinned_pool(args.jobs) as pool:
         futures = [pool.submit(run_one, cell, seed, args) for cell, seed in missing]

@@ -58,3 +58,20 @@ def enable_compilation_cache(folder: os.PathLike) -> None:
 
     jax.config.update("jax_compilation_cache_dir", os.fspath(folder))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+
+
+def exit_with_parent(poll_s: float = 2.0):
+    """End this worker process when the process that spawned it is gone (killed by any signal). A worker that
+    outlives its sweep goes on writing into the study's storage behind the user's back (measured: a grid
+    worker left by `pkill -f grid.py` completed trials in the next study at the same journal path; a
+    fine-tuning study's worker went on after `pkill -f finetune_study.py`)."""
+    import threading
+
+    parent = os.getppid()
+
+    def watch():
+        while os.getppid() == parent:
+            time.sleep(poll_s)
+        os._exit(1)
+
+    threading.Thread(target=watch, daemon=True, name="exit-with-parent").start()

@@ -254,26 +254,8 @@ def write_best(study, path: Path | None) -> Path | None:
     return path
 
 
-def exit_with_parent(poll_s: float = 2.0):
-    """End this worker when the sweep process that spawned it is gone (killed by any signal): a worker that
-    outlives its sweep goes on writing into the study's storage behind the user's back (measured: a grid
-    worker left by `pkill -f grid.py` completed trials in the next study at the same journal path). Its trial
-    stays RUNNING and is failed and queued again when the sweep command runs next (`fail_dead_workers`)."""
-    import threading
-    import time
-
-    parent = os.getppid()
-
-    def watch():
-        while os.getppid() == parent:
-            time.sleep(poll_s)
-        os._exit(1)
-
-    threading.Thread(target=watch, daemon=True, name="exit-with-parent").start()
-
-
 def worker_setup(index: int):
-    from rtrrl.runtime import pin_to_one_core
+    from rtrrl.runtime import exit_with_parent, pin_to_one_core
 
     exit_with_parent()
     pin_to_one_core(index)

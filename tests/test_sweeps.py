@@ -398,9 +398,9 @@ def test_grid_points_around_a_baseline_off_the_papers_grid_can_be_suggested(tmp_
 
 def sleepy_worker(args, index, n_trials):
     """A worker that would run for 10 minutes: it only writes its pid."""
-    import driver
+    from rtrrl.runtime import exit_with_parent
 
-    driver.exit_with_parent(poll_s=0.1)
+    exit_with_parent(poll_s=0.1)
     Path(args.pidfile).write_text(str(os.getpid()))
     time.sleep(600)
 

@@ -160,6 +160,28 @@ def summarise(runs: list[dict], cells: list[str]) -> tuple[dict, str]:
     return summary, "\n".join(lines)
 
 
+#: Penalty scales at which `rescored_lines` re-reads the mode's episodes (the paper gives no k).
+OTHER_K = (0.05, 0.02, 0.0)
+
+
+def rescored_lines(runs: list[dict], cells: list[str], k: float) -> tuple[dict, list[str]]:
+    """The mode's median modified return had the penalty scale been k' instead of k, from the same episodes: the
+    penalty is k·Σ distance, so r(k') = r_standard − (k'/k)·(r_standard − r(k)). Exact for the same driving;
+    a policy fitted to k' (fine-tuned with it) would drive differently."""
+    summary = {}
+    lines = ["", f"The mode's median modified return at other penalty scales (the same episodes; k = {k} above):", "",
+             "| cell | " + " | ".join(f"k = {kk}" for kk in (k, *OTHER_K)) + " |", "|---|" + "---|" * (1 + len(OTHER_K))]
+    for cell in cells:
+        eps = [e for r in runs if r["cell"] == cell for e in r["mode"]]
+        if not eps:
+            continue
+        standard, modified = (np.array([e[key] for e in eps]) for key in ("return_standard", "return"))
+        medians = {kk: float(np.median(standard - (kk / k) * (standard - modified))) for kk in (k, *OTHER_K)}
+        summary[f"{cell}/mode_median_return_at_k"] = {str(kk): v for kk, v in medians.items()}
+        lines.append(f"| {cell} | " + " | ".join(f"{v:.1f}" for v in medians.values()) + " |")
+    return summary, lines
+
+
 #: The study's own arguments (the others set params keys).
 OWN_ARGUMENTS = ("cells", "seeds", "out", "tracks", "demo_episodes", "demo_frames", "driver_seed", "jobs",
                  "action_margin", "carry_state", "select_by", "select_tracks", "select_laps")
@@ -207,6 +229,9 @@ def main(argv=None):
                        + f" (BC {r['bc_seconds']:.0f} s, eval {r['eval_seconds']:.0f} s)")
     runs = load_runs(args.out, args.cells, args.seeds)
     summary, table = summarise(runs, args.cells)
+    if args.params.env.penalty_k > 0:
+        rescored, lines = rescored_lines(runs, args.cells, args.params.env.penalty_k)
+        summary, table = summary | rescored, "\n".join([table, *lines])
     wall = time.perf_counter() - started
     summary["settings"] = settings(args)
     summary["wall_seconds_this_invocation"] = wall

@@ -4,13 +4,19 @@ with one recipe, and the table of the evaluation before → after per cell, besi
     python experiments/finetune_study.py --profile capped_shaped --out reports/finetune_study/capped_shaped
     python experiments/finetune_study.py --profile capped_shaped --set env.new_track_every_lap=true --out ...
     python experiments/finetune_study.py --algo ppo --profile capped_shaped --out ...      # the PPO baseline
+    python experiments/finetune_study.py --shift --profile capped_shaped --out ...        # the shift experiment
 
 Per (cell, seed): the clone `CHECKPOINTS/CELL_SEED.eqx` (made by experiments/clone_study.py) is evaluated with
 the mode action on the evaluation tracks, fine-tuned for the profile's laps (RTRRL, or PPO with --algo ppo),
-and evaluated again. Each run's result is OUT/runs/CELL_SEED.json, so a killed study resumes where it
+and evaluated again. With --shift the run is the shift experiment instead: RTRRL for shift.laps laps with the
+steering offset δ_s from total step N_s on (params shift.*), the clone evaluated without and with the shift, the
+fine-tuned actor with it. A run that diverges (`RunDiverged`) is recorded as such, without an evaluation
+after, and the table counts it. Each run's result is OUT/runs/CELL_SEED.json, so a killed study resumes where it
 stopped (under the same recipe, stored in OUT/settings.json: anything else is refused). OUT/finetune_study.md
 and .json hold the table: per cell, median [IQR] over seeds × tracks before and after, the change of the
-median, how many seeds' medians rose, and the paper's mean ± std after fine-tuning.
+median, how many seeds' medians rose, and the paper's mean ± std after fine-tuning; for --shift, per cell the
+median over seeds of the last un-shifted lap, the first and the best fully shifted lap, how many seeds recovered
+(best ≥ 90 % of the last un-shifted lap) and the evaluations, beside the paper's.
 """
 
 from __future__ import annotations
@@ -30,7 +36,8 @@ from tqdm import tqdm
 from rtrrl.cells import CELLS
 from rtrrl.cli import add_params_arguments, params_from_args
 from rtrrl.config import ConfigError, load_params, params_to_dict
-from rtrrl.paper import CARRACING_AFTER_FINETUNING
+from rtrrl.paper import CARRACING_AFTER_FINETUNING, CARRACING_SHIFT
+from rtrrl.recovery import recovered, shift_milestones
 from rtrrl.tasks import DEFAULT_TASK, TASKS
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -38,22 +45,37 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def run_one(cell: str, seed: int, args: argparse.Namespace) -> dict:
-    """Evaluate the clone, fine-tune it, evaluate the result; written to OUT/runs/CELL_SEED.json."""
+    """Evaluate the clone, fine-tune it, evaluate the result (--shift: the evaluations "before_shifted" and
+    "after" under the shift); written to OUT/runs/CELL_SEED.json."""
     from rtrrl.stages import run_evaluate, run_finetune
+    from rtrrl.train.lap_run import RunDiverged
 
     task, params = TASKS[DEFAULT_TASK], args.params
     checkpoint = args.checkpoints / f"{cell}_{seed}.eqx"
+    shifted = (task.setting(params, "shift_delta"), 0) if args.shift else None  # shifted from the first step
     started = time.perf_counter()
     with tempfile.TemporaryDirectory() as folder:
-        before = run_evaluate(params, task, cell, seed, checkpoint=checkpoint, out=Path(folder) / "before.json")
-        stage = "ppo" if args.algo == "ppo" else "finetune"
-        result = run_finetune(params, task, cell, seed, stage=stage, checkpoint=checkpoint, out=Path(folder) / "run",
-                              progress=False)
-        after = run_evaluate(params, task, cell, seed, checkpoint=Path(folder) / "run" / "actor.eqx",
-                             out=Path(folder) / "after.json")
-    row = {"cell": cell, "seed": seed, "before": before["episodes"], "after": after["episodes"],
-           "laps": result["laps"], "seconds": time.perf_counter() - started}
-    return save_run(args.out, row)
+        def evaluation(name: str, model: Path, shift=None) -> list[dict]:
+            return run_evaluate(params, task, cell, seed, checkpoint=model, out=Path(folder) / f"{name}.json",
+                                shift=shift)["episodes"]
+
+        row = {"cell": cell, "seed": seed, "before": evaluation("before", checkpoint)}
+        if args.shift:
+            row["before_shifted"] = evaluation("before_shifted", checkpoint, shifted)
+        stage = "shift" if args.shift else "ppo" if args.algo == "ppo" else "finetune"
+        try:
+            result = run_finetune(params, task, cell, seed, stage=stage, checkpoint=checkpoint,
+                                  out=Path(folder) / "run", progress=False)
+        except RunDiverged as err:  # a result of the recipe: recorded, not evaluated, not retried
+            return save_run(args.out, {**row, "diverged": str(err), "seconds": time.perf_counter() - started})
+        row["after"] = evaluation("after", Path(folder) / "run" / "actor.eqx", shifted)
+    return save_run(args.out, {**row, "laps": result["laps"], "seconds": time.perf_counter() - started})
+
+
+def diverged_note(runs: list[dict]) -> str:
+    """' (N diverged)' where runs of the recipe diverged (they have no evaluation after), else ''."""
+    n = sum("diverged" in r for r in runs)
+    return f" ({n} diverged)" if n else ""
 
 
 def summarise(runs: list[dict], cells: list[str], algo: str) -> tuple[dict, str]:
@@ -63,21 +85,53 @@ def summarise(runs: list[dict], cells: list[str], algo: str) -> tuple[dict, str]
         "|---|---|---|---|---|---|---|",
     ]
     for cell in cells:
-        mine = [r for r in runs if r["cell"] == cell]
+        everything = [r for r in runs if r["cell"] == cell]
+        mine = [r for r in everything if "diverged" not in r]  # the runs with an evaluation after
+        mean, std = CARRACING_AFTER_FINETUNING[algo.upper()][cell]
+        if everything and not mine:
+            summary[cell] = {"seeds_diverged": sorted(r["seed"] for r in everything)}
+            lines.append(f"| {cell} | {quartiles([e['return'] for r in everything for e in r['before']])} | every run "
+                         f"diverged | | 0 of 0{diverged_note(everything)} | | {mean:.1f} ± {std:.1f} |")
         if not mine:
             continue
         returns = {when: [e["return"] for r in mine for e in r[when]] for when in ("before", "after")}
         speed = {when: float(np.median([e["mean_speed"] for r in mine for e in r[when]])) for when in ("before", "after")}
         rose = sum(np.median([e["return"] for e in r["after"]]) > np.median([e["return"] for e in r["before"]])
                    for r in mine)
+        diverged = diverged_note(everything)
         delta = float(np.median(returns["after"]) - np.median(returns["before"]))
-        mean, std = CARRACING_AFTER_FINETUNING[algo.upper()][cell]
         summary[cell] = {"seeds": sorted(r["seed"] for r in mine), "median_before": float(np.median(returns["before"])),
                          "median_after": float(np.median(returns["after"])), "delta_median": delta,
                          "seeds_improved": int(rose), "speed_before": speed["before"], "speed_after": speed["after"],
+                         "seeds_diverged": sorted(r["seed"] for r in everything if "diverged" in r),
                          "returns_before": returns["before"], "returns_after": returns["after"]}
         lines.append(f"| {cell} | {quartiles(returns['before'])} | {quartiles(returns['after'])} | {delta:+.1f} | "
-                     f"{rose} of {len(mine)} | {speed['before']:.0f} → {speed['after']:.0f} | {mean:.1f} ± {std:.1f} |")
+                     f"{rose} of {len(mine)}{diverged} | {speed['before']:.0f} → {speed['after']:.0f} | {mean:.1f} ± {std:.1f} |")
+    return summary, "\n".join(lines)
+
+
+def summarise_shift(runs: list[dict], cells: list[str]) -> tuple[dict, str]:
+    """Per cell: the medians over seeds of `shift_milestones` (lap returns of the sampled policy), how many seeds
+    recovered, and the evaluations (median over seeds × tracks) beside the paper's; JSON and Markdown."""
+    summary, lines = {}, [
+        "| cell | last un-shifted lap | first shifted lap | best shifted lap | seeds recovered | eval: clone | "
+        "clone, shifted | fine-tuned, shifted | paper: clone | paper: clone, shifted | paper: fine-tuned, shifted |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for cell in cells:
+        found = [(r, m) for r in runs if r["cell"] == cell and "diverged" not in r
+                 and (m := shift_milestones(r["laps"])) is not None]
+        if not found:
+            continue
+        laps = {k: float(np.median([m[k] for _, m in found])) for k in found[0][1]}
+        evals = {when: [e["return"] for r, _ in found for e in r[when]] for when in ("before", "before_shifted", "after")}
+        rose = sum(recovered(m["initial"], m["best_after_shift"]) for _, m in found)
+        summary[cell] = {**laps, "seeds": [r["seed"] for r, _ in found], "seeds_recovered": int(rose),
+                         "per_seed": [{"seed": r["seed"], **m} for r, m in found], "evaluations": evals}
+        lines.append(f"| {cell} | {laps['initial']:.1f} | {laps['first_after_shift']:.1f} | {laps['best_after_shift']:.1f}"
+                     f" | {rose} of {len(found)}{diverged_note([r for r in runs if r['cell'] == cell])} | "
+                     + " | ".join(quartiles(evals[w]) for w in evals) + " | "
+                     + " | ".join(f"{m:.1f} ± {sd:.1f}" for m, sd in CARRACING_SHIFT[cell]) + " |")
     return summary, "\n".join(lines)
 
 
@@ -90,6 +144,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--profile", help="profile name (experiments/profiles/NAME.yaml) or YAML file over the "
                                           "paper profile")
     parser.add_argument("--algo", choices=["rtrrl", "ppo"], default="rtrrl")
+    parser.add_argument("--shift", action="store_true",
+                        help="the shift experiment: RTRRL for shift.laps laps, the steering offset shift.delta from "
+                             "total step shift.after_steps on; the clone evaluated with and without it, the result with it")
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--jobs", type=int, default=2, help="(cell, seed) runs side by side, one core each")
     parser.add_argument("--eval-every-lap", action="store_true",
@@ -101,6 +158,8 @@ def build_parser() -> argparse.ArgumentParser:
 def parse_args(argv=None) -> argparse.Namespace:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if args.shift and args.algo != "rtrrl":
+        parser.error("--shift runs RTRRL (the paper's shift experiment); leave out --algo")
     start = None
     if args.profile:
         path = Path(args.profile)
@@ -121,16 +180,18 @@ def parse_args(argv=None) -> argparse.Namespace:
 def main(argv=None):
     args = parse_args(argv)
     started = time.perf_counter()
-    check_resumable(args.out, {"algo": args.algo, "params": params_to_dict(args.params)})  # the recipe
+    recipe = {"algo": args.algo, **({"shift": True} if args.shift else {}), "params": params_to_dict(args.params)}
+    check_resumable(args.out, recipe)
     missing = todo(args.out, args.cells, args.seeds)
     with pinned_pool(args.jobs) as pool:
         futures = [pool.submit(run_one, cell, seed, args) for cell, seed in missing]
         for future in tqdm(futures, desc="fine-tuning study", unit="run"):
             r = future.result()
+            after = "diverged" if "diverged" in r else ", ".join(f"{e['return']:.0f}" for e in r["after"])
             tqdm.write(f"{r['cell']} seed {r['seed']}: " + ", ".join(f"{e['return']:.0f}" for e in r["before"]) + " → "
-                       + ", ".join(f"{e['return']:.0f}" for e in r["after"]) + f" ({r['seconds']:.0f} s)")
+                       + after + f" ({r['seconds']:.0f} s)")
     runs = load_runs(args.out, args.cells, args.seeds)
-    summary, table = summarise(runs, args.cells, args.algo)
+    summary, table = summarise_shift(runs, args.cells) if args.shift else summarise(runs, args.cells, args.algo)
     wall = time.perf_counter() - started
     (args.out / "finetune_study.json").write_text(json.dumps({**summary, "wall_seconds_this_invocation": wall}, indent=1))
     (args.out / "finetune_study.md").write_text(table + "\n")

@@ -31,7 +31,8 @@ from rtrrl.checkpoint import load_model  # noqa: E402
 from rtrrl.config import ConfigError, load_params  # noqa: E402
 from rtrrl.logs.laps import segment_laps  # noqa: E402
 from rtrrl.logs.reader import read_run_log  # noqa: E402
-from rtrrl.paper import CARRACING_AFTER_FINETUNING  # noqa: E402
+from rtrrl.paper import CARRACING_AFTER_FINETUNING, CARRACING_SHIFT  # noqa: E402
+from rtrrl.recovery import recovered, shift_milestones  # noqa: E402
 from rtrrl.tasks import TASKS, Task  # noqa: E402
 
 from centreline_table import centreline_lines  # noqa: E402
@@ -257,21 +258,14 @@ def figure_eval_trajectories(t: Section, out: Path, cell: str, seed: int) -> lis
 
 
 def shift_table(t: Section, stage: str = "shift") -> list[dict]:
-    """Per cell, medians over seeds: the last un-shifted lap, the first fully shifted lap, the best shifted lap."""
+    """Per cell, medians over seeds of `shift_milestones`: the last un-shifted lap, the first fully shifted lap,
+    the best shifted lap."""
     rows = []
     for cell in t.cells:
-        initial, first_after, best = [], [], []
-        for s in t.seeds:
-            laps = t.laps(stage, cell, s)
-            before = [lap for lap in laps if not lap.get("steering_shifted")]
-            after = [lap for lap in laps if lap.get("steering_shifted", 0) >= lap["steps"]]  # fully shifted laps
-            if before and after:
-                initial.append(before[-1]["return"])
-                first_after.append(after[0]["return"])
-                best.append(max(lap["return"] for lap in after))
-        if initial:
-            rows.append({"cell": cell, "initial": float(np.median(initial)), "first_after_shift": float(np.median(first_after)),
-                         "best_after_shift": float(np.median(best)), "seeds": len(initial)})
+        found = [m for s in t.seeds if (m := shift_milestones(t.laps(stage, cell, s))) is not None]
+        if found:
+            rows.append({**{k: float(np.median([m[k] for m in found])) for k in found[0]}, "cell": cell,
+                         "seeds": len(found)})
     return rows
 
 
@@ -348,32 +342,20 @@ def _eval_table(t: Section, before: dict, after: dict, lines: list):
         lines.append(f"| {cell} | {np.median(b):.1f} | {np.median(a):.1f} | {len(before.get(cell, []))} |")
 
 
-def recovered(row: dict) -> bool:
-    """Recovered: the best shifted lap within 10 % of the last un-shifted one (best ≥ initial − 0.1·|initial|)."""
-    return row["best_after_shift"] >= row["initial"] - 0.1 * abs(row["initial"])
-
-
 def _shift_lines(rows: list[dict], title: str, paper: list[tuple] = ()) -> list[str]:
     """Our shift table (medians over seeds), then the paper's rows (cell, initial, first, best) where it has them."""
     lines = [f"| {title} | cell | initial | first after shift | best after shift | recovered | seeds |",
              "|---|---|---|---|---|---|---|"]
     lines += ([f"| {title} | {r['cell']} | {r['initial']:.1f} | {r['first_after_shift']:.1f} | "
-               f"{r['best_after_shift']:.1f} | {'yes' if recovered(r) else 'no'} | {r['seeds']} |" for r in rows]
+               f"{r['best_after_shift']:.1f} | {'yes' if recovered(r['initial'], r['best_after_shift']) else 'no'} | {r['seeds']} |" for r in rows]
               or [f"| {title} | (no shifted lap finished) | | | | | |"])
     return lines + [f"| {title} | paper: {cell} | {a:.0f} | {b:.0f} | {c:.0f} | "
-                    f"{'yes' if recovered({'initial': a, 'best_after_shift': c}) else 'no'} | |" for cell, a, b, c in paper]
+                    f"{'yes' if recovered(a, c) else 'no'} | |" for cell, a, b, c in paper]
 
 
 #: The paper's real-car shift table (CT-RNN; initial = last un-shifted lap, first = first full shifted lap, best).
 PAPER_LT_SHIFT = {"steering": [("ctrnn (real car)", 1901, -4854, -1708), ("ctrnn (real car)", 2418, -2376, -1064)],
                   "steering & sun": [("ctrnn (real car)", 1779, -1307, -938)]}
-#: The paper's CarRacing shift table, a different protocol (evaluation on the tracks: pretrained, pretrained with
-#: the shift, after fine-tuning), mean ± std per cell.
-PAPER_CARRACING_SHIFT = {"lrcssm": ("−362.68 ± 243.39", "−390.99 ± 164.79", "−87.98 ± 440.85"),
-                         "lru": ("180.92 ± 399.34", "−290.46 ± 433.17", "−116.04 ± 9.81"),
-                         "ctrnn": ("−229.50 ± 315.11", "−422.73 ± 390.61", "143.16 ± 502.11")}
-
-
 
 
 def summary_lines(cells: list[str], ours: dict[str, dict[str, list[float]]], lt_shift: list[dict] = ()) -> list[str]:
@@ -435,7 +417,8 @@ def markdown(p, group: str, sections: list[dict]) -> str:
     lines += ["", "The paper's CarRacing shift table measures something else (the evaluation tracks, mode): the "
               "pretrained model, the pretrained model with the shift, and after fine-tuning with it:", "",
               "| cell | paper: initial eval | paper: initial eval, shifted | paper: after fine-tuning |", "|---|---|---|---|"]
-    lines += [f"| {cell} (paper) | {a} | {b} | {c} |" for cell, (a, b, c) in PAPER_CARRACING_SHIFT.items()]
+    lines += [f"| {cell} (paper) | " + " | ".join(f"{m:.2f} ± {sd:.2f}" for m, sd in columns) + " |"
+              for cell, columns in CARRACING_SHIFT.items()]
     lines += ["", "![shift laps](carracing/shift_laps.png)", "", "### PPO baseline", "",
               f"Recurrent PPO on the same checkpoints, laps and evaluation tracks (clip {p.ppo.clip}, {p.ppo.epochs} "
               f"epochs per lap, truncated BPTT over {p.ppo.chunk} steps; γ, λ, learning rates and penalty as RTRRL's). "

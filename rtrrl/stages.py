@@ -142,14 +142,15 @@ def episode_row(task: Task, result: dict) -> dict:
 
 def run_evaluate(params: Params, task: Task, cell: str | None, seed: int, *, model: str = "pretrained",
                  checkpoint: Path | None = None, out: Path | None = None, trajectories: Path | None = None,
-                 log: Path | None = None, sample_seed: int | None = None) -> dict:
+                 log: Path | None = None, sample_seed: int | None = None, shift: tuple[float, int] | None = None) -> dict:
     """Closed-loop evaluation of the `model` of (cell, seed) (or of `checkpoint`) on the task's evaluation
-    episodes, with the mode action, or sampled actions with `sample_seed`; writes the summary `out` (and the
-    per-step `trajectories`, the MCAP `log`); returns the summary."""
+    episodes, with the mode action, or sampled actions with `sample_seed`, under the steering `shift`
+    (δ_s, N_s) if given; writes the summary `out` (and the per-step `trajectories`, the MCAP `log`); returns the
+    summary."""
     checkpoint = Path(checkpoint or evaluated_checkpoint(task, model, cell, seed))
     out = Path(out or task.outputs.metrics(f"eval_{model}", cell, seed))
     spec, net, meta = load_model(checkpoint, expect=None if cell is None else {"cell": cell})
-    env = task.make_env(params, log=log, run=run_record(params, "evaluate", spec.cell, seed, checkpoint))
+    env = task.make_env(params, shift=shift, log=log, run=run_record(params, "evaluate", spec.cell, seed, checkpoint))
     results = []
     try:
         for i, reset_seed in enumerate(tqdm(task.eval_seeds(params, seed), desc="evaluate", unit="episode")):

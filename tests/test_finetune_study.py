@@ -1,15 +1,18 @@
 """experiments/finetune_study.py: clones fine-tuned and evaluated before/after, per-run files, resume, one recipe."""
 
+import dataclasses
 import json
 import sys
 from pathlib import Path
 
 import jax
+import numpy as np
 import pytest
 
 from rtrrl.checkpoint import save_model
 from rtrrl.model import ModelSpec
 from rtrrl.policy import action_scale
+from rtrrl.recovery import recovered, shift_milestones
 from rtrrl.tasks import TASKS
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
@@ -43,3 +46,60 @@ def test_the_study_fine_tunes_every_clone_writes_its_table_resumes_and_refuses_a
     with pytest.raises(SystemExit):
         finetune_study.main([*argv[:2], "--checkpoints", str(tmp_path / "nowhere"), *argv[4:], "--seeds", "0"])
     assert "missing lru_0.eqx" in capsys.readouterr().err
+
+
+def test_shift_milestones_skip_the_lap_in_which_the_shift_began():
+    laps = [{"return": r, "steps": 10, "steering_shifted": s} for r, s in
+            [(300, 0), (400, 0), (100, 4), (-50, 10), (350, 10), (200, 10)]]
+    assert shift_milestones(laps) == {"initial": 400, "first_after_shift": -50, "best_after_shift": 350}
+    assert recovered(400, 360) and not recovered(400, 350) and recovered(-100, -110) and not recovered(-100, -111)
+    assert shift_milestones(laps[:3]) is None  # no fully shifted lap
+
+
+def test_the_shift_study_evaluates_the_clone_with_and_without_the_shift_and_tables_the_recovery(tmp_path, capsys):
+    task = TASKS["carracing"]
+    spec = ModelSpec("lru", 4, action_scale(task.action_low, task.action_high), (96, 96, 3))
+    save_model(tmp_path / "ckpt" / "lru_0.eqx", spec, spec.build(jax.random.PRNGKey(0)))
+    argv = ["--cells", "lru", "--seeds", "0", "--checkpoints", str(tmp_path / "ckpt"), "--out", str(tmp_path / "out"),
+            "--jobs", "1", "--profile", "capped_shaped", "--set", "env.lap_steps=6", "--set", "env.eval_tracks=[10001]",
+            "--set", "shift.laps=3", "--set", "shift.after_steps=6", "--set", "finetune.delay_steps=0"]
+    finetune_study.main([*argv, "--shift"])
+    run = json.loads((tmp_path / "out" / "runs" / "lru_0.json").read_text())
+    assert [lap["steering_shifted"] for lap in run["laps"]] == [0, 6, 6]  # lap 0 as cloned, laps 1–2 shifted
+    assert len(run["before"]) == len(run["before_shifted"]) == len(run["after"]) == 1
+    table = (tmp_path / "out" / "finetune_study.md").read_text()
+    assert table.splitlines()[2].startswith("| lru |") and "of 1" in table and "-290.5 ± 433.2" in table
+    with pytest.raises(SystemExit, match="other settings"):  # a shift study is not resumed as a plain one
+        finetune_study.main(argv)
+    with pytest.raises(SystemExit):
+        finetune_study.main([*argv, "--shift", "--algo", "ppo"])
+    assert "leave out --algo" in capsys.readouterr().err
+
+
+def test_an_evaluation_under_the_shift_adds_delta_to_every_steering_action(tmp_path):
+    from rtrrl.config import load_params
+    from rtrrl.stages import run_evaluate
+
+    task = TASKS["carracing"]
+    spec = ModelSpec("lru", 4, action_scale(task.action_low, task.action_high), (96, 96, 3))
+    save_model(tmp_path / "lru_0.eqx", spec, spec.build(jax.random.PRNGKey(0)))
+    params = load_params(Path(__file__).resolve().parents[1] / "params.yaml")
+    params = dataclasses.replace(params, env=dataclasses.replace(params.env, lap_steps=4, eval_tracks=[10001]))
+    steer = {}
+    for name, shift in (("plain", None), ("shifted", (0.2, 0))):
+        run_evaluate(params, task, "lru", 0, checkpoint=tmp_path / "lru_0.eqx", out=tmp_path / f"{name}.json",
+                     trajectories=tmp_path / f"{name}.npz", shift=shift)
+        steer[name] = np.load(tmp_path / f"{name}.npz")["episode_0"][:, 4]
+    assert abs(steer["plain"][0]) < 0.5  # room for the offset inside the box
+    np.testing.assert_allclose(steer["shifted"][0] - steer["plain"][0], 0.2, atol=1e-5)  # same state, same mode
+
+
+def test_a_diverged_run_is_counted_not_averaged():
+    episode = {"return": 100.0, "mean_speed": 40.0}
+    runs = [{"cell": "lru", "seed": 0, "before": [episode], "after": [{**episode, "return": 300.0}]},
+            {"cell": "lru", "seed": 1, "before": [{**episode, "return": -500.0}], "diverged": "lap 0 diverged (…)"}]
+    summary, table = finetune_study.summarise(runs, ["lru"], "rtrrl")
+    assert summary["lru"]["median_before"] == 100.0 and summary["lru"]["median_after"] == 300.0
+    assert summary["lru"]["seeds_diverged"] == [1] and "1 of 1 (1 diverged)" in table
+    _, table = finetune_study.summarise(runs[1:], ["lru"], "rtrrl")
+    assert "| lru | -500.0 [-500.0, -500.0] | every run diverged | | 0 of 0 (1 diverged) |" in table

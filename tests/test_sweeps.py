@@ -316,8 +316,11 @@ def test_a_sweep_worker_killed_mid_trial(tmp_path, checkpoints):
     while killed is None and sweep.poll() is None:
         time.sleep(0.2)
         if journal.exists():
-            study = optuna.load_study(study_name="killed", storage=optuna.storages.JournalStorage(
-                JournalFileBackend(str(journal))))
+            try:
+                study = optuna.load_study(study_name="killed", storage=optuna.storages.JournalStorage(
+                    JournalFileBackend(str(journal))))
+            except KeyError:  # the journal file exists before the study's record is in it
+                continue
             running = [t for t in study.get_trials(states=(optuna.trial.TrialState.RUNNING,)) if "worker" in t.user_attrs]
             if running:
                 killed = running[0].number

@@ -24,7 +24,7 @@ import numpy as np
 
 from common import PENALTY_K_FLAG, add_groups, pinned_pool
 from pretrain import add_pretrain_arguments, options_of
-from study_folder import check_resumable, load_runs, quartiles, save_run, todo
+from study_folder import check_resumable, load_runs, medians_at_scales, penalty_scales, quartiles, save_run, todo
 
 from rtrrl.cells import CELLS
 from rtrrl.cli import add_params_arguments, params_from_args
@@ -160,23 +160,17 @@ def summarise(runs: list[dict], cells: list[str]) -> tuple[dict, str]:
     return summary, "\n".join(lines)
 
 
-#: Penalty scales at which `rescored_lines` re-reads the mode's episodes (the paper gives no k).
-OTHER_K = (0.05, 0.02, 0.0)
-
-
 def rescored_lines(runs: list[dict], cells: list[str], k: float) -> tuple[dict, list[str]]:
-    """The mode's median modified return had the penalty scale been k' instead of k, from the same episodes: the
-    penalty is k·Σ distance, so r(k') = r_standard − (k'/k)·(r_standard − r(k)). Exact for the same driving;
-    a policy fitted to k' (fine-tuned with it) would drive differently."""
-    summary = {}
+    """The mode's median modified return had the penalty scale been k' instead of k, from the same episodes
+    (`study_folder.medians_at_scales`)."""
+    summary, scales = {}, penalty_scales(k)
     lines = ["", f"The mode's median modified return at other penalty scales (the same episodes; k = {k} above):", "",
-             "| cell | " + " | ".join(f"k = {kk}" for kk in (k, *OTHER_K)) + " |", "|---|" + "---|" * (1 + len(OTHER_K))]
+             "| cell | " + " | ".join(f"k = {kk}" for kk in scales) + " |", "|---|" + "---|" * len(scales)]
     for cell in cells:
         eps = [e for r in runs if r["cell"] == cell for e in r["mode"]]
         if not eps:
             continue
-        standard, modified = (np.array([e[key] for e in eps]) for key in ("return_standard", "return"))
-        medians = {kk: float(np.median(standard - (kk / k) * (standard - modified))) for kk in (k, *OTHER_K)}
+        medians = medians_at_scales(eps, k)
         summary[f"{cell}/mode_median_return_at_k"] = {str(kk): v for kk, v in medians.items()}
         lines.append(f"| {cell} | " + " | ".join(f"{v:.1f}" for v in medians.values()) + " |")
     return summary, lines

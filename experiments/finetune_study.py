@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 from common import pinned_pool
-from study_folder import check_resumable, load_runs, quartiles, save_run, todo
+from study_folder import check_resumable, load_runs, medians_at_scales, penalty_scales, quartiles, save_run, todo
 from tqdm import tqdm
 
 from rtrrl.cells import CELLS
@@ -41,7 +41,6 @@ from rtrrl.recovery import recovered, shift_milestones
 from rtrrl.tasks import DEFAULT_TASK, TASKS
 
 ROOT = Path(__file__).resolve().parents[1]
-
 
 
 def run_one(cell: str, seed: int, args: argparse.Namespace) -> dict:
@@ -108,6 +107,22 @@ def summarise(runs: list[dict], cells: list[str], algo: str) -> tuple[dict, str]
         lines.append(f"| {cell} | {quartiles(returns['before'])} | {quartiles(returns['after'])} | {delta:+.1f} | "
                      f"{rose} of {len(mine)}{diverged} | {speed['before']:.0f} → {speed['after']:.0f} | {mean:.1f} ± {std:.1f} |")
     return summary, "\n".join(lines)
+
+
+def rescored_lines(runs: list[dict], cells: list[str], k: float) -> tuple[dict, list[str]]:
+    """Per cell, the median before → after had the penalty scale been k' instead of the study's k, from the same
+    episodes (`study_folder.medians_at_scales`); diverged runs are left out. ({cell: {k': {before, after}}}, lines)."""
+    scales, summary = penalty_scales(k), {}
+    lines = ["", f"Median before → after at other penalty scales (the same episodes; k = {k} above):", "",
+             "| cell | " + " | ".join(f"k = {kk}" for kk in scales) + " |", "|---|" + "---|" * len(scales)]
+    for cell in cells:
+        mine = [r for r in runs if r["cell"] == cell and "diverged" not in r]
+        if not mine:
+            continue
+        at = {when: medians_at_scales([e for r in mine for e in r[when]], k) for when in ("before", "after")}
+        summary[cell] = {str(kk): {when: at[when][kk] for when in at} for kk in scales}
+        lines.append(f"| {cell} | " + " | ".join(f"{at['before'][kk]:.1f} → {at['after'][kk]:.1f}" for kk in scales) + " |")
+    return summary, lines
 
 
 def summarise_shift(runs: list[dict], cells: list[str]) -> tuple[dict, str]:
@@ -192,6 +207,12 @@ def main(argv=None):
                        + after + f" ({r['seconds']:.0f} s)")
     runs = load_runs(args.out, args.cells, args.seeds)
     summary, table = summarise_shift(runs, args.cells) if args.shift else summarise(runs, args.cells, args.algo)
+    k = args.params.env.penalty_k
+    if not args.shift and k > 0:
+        rescored, lines = rescored_lines(runs, args.cells, k)
+        for cell, medians in rescored.items():
+            summary[cell]["median_at_k"] = medians
+        table = "\n".join([table, *lines])
     wall = time.perf_counter() - started
     (args.out / "finetune_study.json").write_text(json.dumps({**summary, "wall_seconds_this_invocation": wall}, indent=1))
     (args.out / "finetune_study.md").write_text(table + "\n")

@@ -8,6 +8,11 @@ from pathlib import Path
 
 import numpy as np
 
+from rtrrl.envs.carracing import rescored_return
+
+#: The CarRacing penalty scales k at which a study re-reads its episodes (the paper gives no k).
+PENALTY_SCALES = (0.1, 0.05, 0.02, 0.0)
+
 
 def check_resumable(out: Path, settings: dict) -> None:
     """Runs in OUT resume only under the settings that made them; anything else is a new study."""
@@ -52,3 +57,15 @@ def quartiles(values) -> str:
     """'median [q1, q3]'."""
     q1, med, q3 = np.percentile(values, [25, 50, 75])
     return f"{med:.1f} [{q1:.1f}, {q3:.1f}]"
+
+
+def penalty_scales(k: float) -> tuple[float, ...]:
+    """The study's own k first, then the other `PENALTY_SCALES`."""
+    return (k, *(kk for kk in PENALTY_SCALES if kk != k))
+
+
+def medians_at_scales(episodes: list[dict], k: float) -> dict[float, float]:
+    """{k': median modified return of the episodes (rows with "return" at k and "return_standard") at k'} over
+    `penalty_scales(k)`, from the same episodes (`rescored_return`)."""
+    standard, modified = (np.array([e[key] for e in episodes]) for key in ("return_standard", "return"))
+    return {kk: float(np.median(rescored_return(standard, modified, k, kk))) for kk in penalty_scales(k)}

@@ -103,3 +103,16 @@ def test_a_diverged_run_is_counted_not_averaged():
     assert summary["lru"]["seeds_diverged"] == [1] and "1 of 1 (1 diverged)" in table
     _, table = finetune_study.summarise(runs[1:], ["lru"], "rtrrl")
     assert "| lru | -500.0 [-500.0, -500.0] | every run diverged | | 0 of 0 (1 diverged) |" in table
+
+
+def test_before_and_after_are_rescored_at_other_penalty_scales_without_the_diverged_runs():
+    """r(k') = r_standard − (k'/k)·(r_standard − r(k)) for the study's episodes; here k = 0.02, so k' = 0.1 is 5×
+    the penalty."""
+    ep = lambda ret, std: {"return": ret, "return_standard": std}
+    runs = [{"cell": "lru", "seed": 0, "before": [ep(480.0, 500.0)], "after": [ep(590.0, 600.0)]},
+            {"cell": "lru", "seed": 1, "before": [ep(0.0, 0.0)], "diverged": "lap 0 diverged (…)"}]
+    summary, lines = finetune_study.rescored_lines(runs, ["lru", "ctrnn"], 0.02)
+    assert summary["lru"]["0.02"] == {"before": 480.0, "after": 590.0}
+    assert summary["lru"]["0.1"] == pytest.approx({"before": 400.0, "after": 550.0})
+    assert summary["lru"]["0.0"] == {"before": 500.0, "after": 600.0} and "ctrnn" not in summary
+    assert lines[3].startswith("| cell | k = 0.02 | k = 0.1 |") and lines[-1].startswith("| lru | 480.0 → 590.0 | 400.0 → 550.0 |")

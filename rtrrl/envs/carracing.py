@@ -49,6 +49,15 @@ def on_road(env: gym.Env) -> bool:
     return any(len(wheel.tiles) > 0 for wheel in env.unwrapped.car.wheels)
 
 
+def rescored_return(standard, modified, k: float, k_other: float):
+    """The modified return (scalar or array) had the penalty scale been `k_other` instead of `k`, from the same
+    episodes: the penalty is k·Σ distance, so r(k') = r_standard − (k'/k)·(r_standard − r(k)). Exact for the
+    same driving; a policy fitted to k' would drive differently."""
+    if k <= 0:
+        raise ValueError(f"a return made at k = {k} carries no distance to rescore")
+    return standard - (k_other / k) * (standard - modified)
+
+
 class CentrelinePenalty(gym.Wrapper):
     def __init__(self, env: gym.Env, k: float = 0.1):
         super().__init__(env)

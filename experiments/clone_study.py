@@ -7,10 +7,11 @@ for every cell × seed on CarRacing, and the table of how well the clones drive.
 Per (cell, seed): BC on the same demonstrations (3 x 1000 frames of the scripted driver, recorded once into
 OUT/demos), then one episode per evaluation track with the mode action (the paper's evaluation) and one with
 sampled actions (what on-policy fine-tuning executes), and σ on the demonstration frames. Each run's result is
-OUT/runs/CELL_SEED.json, so a killed study resumes where it stopped (under the same settings, stored in
-OUT/settings.json with the driver's: anything else is refused); OUT/clone_study.md and .json hold the
-table: per cell, median and IQR over seeds × tracks of the modified and standard return, laps finished per
-seed (median over seeds of the tracks finished), the off-road fraction and σ.
+OUT/runs/CELL_SEED.json and its clone OUT/checkpoints/CELL_SEED.eqx, so a killed study resumes where it stopped
+(under the same settings, stored in OUT/settings.json with the driver's: anything else is refused), and in a
+fresh clone of the repository (results committed, checkpoints not) the same command rebuilds the clones;
+OUT/clone_study.md and .json hold the table: per cell, median and IQR over seeds × tracks of the modified and
+standard return, laps finished per seed (median over seeds of the tracks finished), the off-road fraction and σ.
 """
 
 from __future__ import annotations
@@ -24,7 +25,8 @@ import numpy as np
 
 from common import PENALTY_K_FLAG, add_groups, pinned_pool
 from pretrain import add_pretrain_arguments, options_of
-from study_folder import check_resumable, load_runs, medians_at_scales, penalty_scales, quartiles, save_run, todo
+from study_folder import (check_resumable, load_runs, medians_at_scales, penalty_scales, quartiles, save_run,
+                          todo)
 
 from rtrrl.cells import CELLS
 from rtrrl.cli import add_params_arguments, params_from_args
@@ -89,6 +91,17 @@ def episode_row(result: dict) -> dict:
             "steps": result["steps"], "sigma": result["sigma"], **trace_summary(result["trace"])}
 
 
+def checkpoint_file(out: Path, cell: str, seed: int) -> Path:
+    return out / "checkpoints" / f"{cell}_{seed}.eqx"
+
+
+def unfinished(out: Path, cells: list[str], seeds: list[int]) -> list[tuple[str, int]]:
+    """The (cell, seed) runs without a result or without a checkpoint. The results are committed and the
+    checkpoints are not, so in a fresh clone the study's own command rebuilds the clones that the fine-tuning
+    study needs (and writes their results again: `git diff` then shows whether they came out the same)."""
+    return [(c, s) for c in cells for s in seeds if (c, s) in todo(out, [c], [s]) or not checkpoint_file(out, c, s).exists()]
+
+
 def run_one(cell: str, seed: int, args: argparse.Namespace) -> dict:
     """BC of one (cell, seed) and its evaluations; the result is also written to OUT/runs/CELL_SEED.json."""
     import jax
@@ -110,8 +123,8 @@ def run_one(cell: str, seed: int, args: argparse.Namespace) -> dict:
     if select_env is not None:
         select_env.close()
     trained = time.perf_counter()
-    save_model(args.out / "checkpoints" / f"{cell}_{seed}.eqx", spec, model, {"stage": "clone_study", "seed": seed,
-                                                                                "history": history})
+    save_model(checkpoint_file(args.out, cell, seed), spec, model, {"stage": "clone_study", "seed": seed,
+                                                                   "history": history})
     env = task.make_env(params)
     common = dict(encode=model.encode, record=trajectory_point)
     mode = evaluate(env, model.actor, spec.policy, args.tracks, **common)
@@ -211,7 +224,7 @@ def main(argv=None):
     check_resumable(args.out, study_settings(args))
     if not (args.out / "demos").exists():
         record_demos(args.out / "demos", args.demo_episodes, args.demo_frames, args.driver_seed)
-    missing = todo(args.out, args.cells, args.seeds)
+    missing = unfinished(args.out, args.cells, args.seeds)
     from tqdm import tqdm
 
     with pinned_pool(args.jobs) as pool:  # every worker pinned: results must not depend on the core count

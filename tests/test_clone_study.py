@@ -39,3 +39,12 @@ def test_the_modified_return_is_rescored_at_other_penalty_scales_from_the_same_e
     at = summary["lru/mode_median_return_at_k"]
     assert at == pytest.approx({"0.1": 500.0, "0.05": 687.5, "0.02": 800.0, "0.0": 875.0})
     assert lines[-1] == "| lru | 500.0 | 687.5 | 800.0 | 875.0 |" and "ctrnn/mode_median_return_at_k" not in summary
+
+
+def test_a_run_without_its_checkpoint_is_made_again(tmp_path):
+    """A fresh clone of the repository has the committed results but not the checkpoints the fine-tuning study needs."""
+    for cell, seed in (("lru", 0), ("lru", 1)):
+        clone_study.save_run(tmp_path, {"cell": cell, "seed": seed})
+    clone_study.checkpoint_file(tmp_path, "lru", 1).parent.mkdir()
+    clone_study.checkpoint_file(tmp_path, "lru", 1).write_bytes(b"")
+    assert clone_study.unfinished(tmp_path, ["lru"], [0, 1, 2]) == [("lru", 0), ("lru", 2)]

@@ -30,6 +30,8 @@ ENV_FLAGS = {
         EVENT_FRAME_FLAG,
     ],
 }
+SIGMA_MAX_FLAG = Flag("--sigma-max", "finetune.sigma_max", "σ cap of the behaviour policy while fine-tuning (RTRRL "
+                      "and PPO); unset: the model's")
 FINETUNE_FLAGS = [
     Flag("--gamma", "finetune.gamma", "γ"),
     Flag("--lambda", "finetune.lam", "λ of the actor's and the critic's traces (PPO: of GAE)", aliases=("--lam",)),
@@ -58,8 +60,7 @@ FINETUNE_FLAGS = [
     Flag("--actor-bound", "finetune.actor_bound", "κ: overshooting-bounded SGD for the actor, step "
          "α/max(α·κ·max(|δ|,1)·‖e‖₁, 1) (stream AC(λ)); unset: off"),
     Flag("--critic-bound", "finetune.critic_bound", "κ of the critic's overshooting-bounded SGD; unset: off"),
-    Flag("--sigma-max", "finetune.sigma_max", "σ cap of the behaviour policy while fine-tuning (RTRRL and PPO); "
-         "unset: the model's"),
+    SIGMA_MAX_FLAG,
 ]
 PPO_FLAGS = [
     Flag("--clip", "ppo.clip", "ε of the clipped probability ratio"),

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from common import ENV_FLAGS, add_cores_flag, add_groups, command_parser, pin_unless_all_cores
+from common import ENV_FLAGS, SIGMA_MAX_FLAG, add_cores_flag, add_groups, command_parser, pin_unless_all_cores
 
 from rtrrl.cli import Flag, params_from_args
 from rtrrl.stages import run_evaluate
@@ -35,9 +35,9 @@ def parse_args(argv=None):
     parser.add_argument("--log", type=Path, help="LineTracking: MCAP run log to write")
     add_cores_flag(parser)
     parser.add_argument("--sample-seed", type=int, default=None,
-                        help="sample the actions (what on-policy fine-tuning executes) with this seed instead of "
-                             "taking the mode (the paper's evaluation)")
-    flags = add_groups(parser, {"episodes": EPISODE_FLAGS, **ENV_FLAGS})
+                        help="sample the actions (what on-policy fine-tuning executes: σ capped at --sigma-max) "
+                             "with this seed instead of taking the mode (the paper's evaluation)")
+    flags = add_groups(parser, {"episodes": EPISODE_FLAGS, "sampled actions": [SIGMA_MAX_FLAG], **ENV_FLAGS})
     args = parser.parse_args(argv)
     args.params = params_from_args(parser, args, flags, TASKS[args.task])
     return args

@@ -144,25 +144,26 @@ def run_evaluate(params: Params, task: Task, cell: str | None, seed: int, *, mod
                  checkpoint: Path | None = None, out: Path | None = None, trajectories: Path | None = None,
                  log: Path | None = None, sample_seed: int | None = None, shift: tuple[float, int] | None = None) -> dict:
     """Closed-loop evaluation of the `model` of (cell, seed) (or of `checkpoint`) on the task's evaluation
-    episodes, with the mode action, or sampled actions with `sample_seed`, under the steering `shift`
-    (δ_s, N_s) if given; writes the summary `out` (and the per-step `trajectories`, the MCAP `log`); returns the
-    summary."""
+    episodes, with the mode action, or with `sample_seed` sampled actions of fine-tuning's behaviour policy (σ ≤
+    `finetune.sigma_max`), under the steering `shift` (δ_s, N_s) if given; writes the summary `out` (and the
+    per-step `trajectories`, the MCAP `log`); returns the summary."""
     checkpoint = Path(checkpoint or evaluated_checkpoint(task, model, cell, seed))
     out = Path(out or task.outputs.metrics(f"eval_{model}", cell, seed))
     spec, net, meta = load_model(checkpoint, expect=None if cell is None else {"cell": cell})
     env = task.make_env(params, shift=shift, log=log, run=run_record(params, "evaluate", spec.cell, seed, checkpoint))
+    policy = spec.policy if sample_seed is None else spec.policy.capped(params.finetune.sigma_max)
     results = []
     try:
         for i, reset_seed in enumerate(tqdm(task.eval_seeds(params, seed), desc="evaluate", unit="episode")):
             key = None if sample_seed is None else jax.random.fold_in(jax.random.PRNGKey(sample_seed), i)
-            (r,) = evaluate(env, net.actor, spec.policy, [reset_seed], encode=net.encode, record=task.record,
+            (r,) = evaluate(env, net.actor, policy, [reset_seed], encode=net.encode, record=task.record,
                             sample_key=key)
             results.append(r)
     finally:
         env.close()
     rows = [episode_row(task, r) for r in results]
     summary = {"checkpoint": str(checkpoint), "cell": spec.cell, "stage": meta.get("stage"), "task": task.name,
-               "actions": "mode" if sample_seed is None else f"sampled (seed {sample_seed})",
+               "actions": "mode" if sample_seed is None else f"sampled (seed {sample_seed}, σ ≤ {policy.sigma_max})",
                "episodes": rows, "median_return": float(np.median([r["return"] for r in rows])),
                "total_return": float(np.sum([r["return"] for r in rows])), **task.eval_totals(rows)}
     write_json(out, summary)

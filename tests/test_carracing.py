@@ -126,12 +126,17 @@ def test_pipeline_demos_pretrain_evaluate_finetune_resume(tmp_path):
     assert ev["episodes"][0]["steps"] == 30 and np.isfinite(ev["median_return"])
     assert np.load(tmp_path / "traj.npz")["episode_0"].shape == (30, 7)
     actions = lambda file: np.load(file)["episode_0"][:, 4:]  # steer, gas, brake applied
-    for name, extra in (("mode2", []), ("sampled", ["--sample-seed", "1"])):
+    for name, extra in (("mode2", []), ("sampled", ["--sample-seed", "1"]),
+                        ("capped", ["--sample-seed", "1", "--sigma-max", "0.06"])):
         evaluate_cmd.main(["--all-cores", "--checkpoint", str(ckpt), "--out", str(tmp_path / f"{name}.json"), "--tracks", "10001",
                            "--lap-steps", "30", "--trajectories", str(tmp_path / f"{name}.npz"), *extra])
-    assert json.loads((tmp_path / "sampled.json").read_text())["actions"] == "sampled (seed 1)"
+    assert json.loads((tmp_path / "sampled.json").read_text())["actions"] == "sampled (seed 1, σ ≤ 2.0)"
     np.testing.assert_array_equal(actions(tmp_path / "mode2.npz"), actions(tmp_path / "traj.npz"))  # the mode
     assert not np.array_equal(actions(tmp_path / "sampled.npz"), actions(tmp_path / "traj.npz"))
+    # the same noise under fine-tuning's σ cap: the first steer lies closer to the mode's
+    first_steer_off = lambda name: abs(actions(tmp_path / f"{name}.npz")[0, 0] - actions(tmp_path / "traj.npz")[0, 0])
+    assert 0 < first_steer_off("capped") < first_steer_off("sampled")
+    assert ev["episodes"][0]["mean_gas"] >= 0 and ev["episodes"][0]["mean_abs_steer"] >= 0
 
     # fine-tuning killed in the middle of lap 2, then resumed by rerunning the command
     run = tmp_path / "ft"

@@ -192,6 +192,10 @@ def trajectory_point(env: gym.Env, info: dict) -> tuple[float, ...]:
 
 
 def trace_summary(trace: np.ndarray) -> dict:
-    """Per lap, from the `trajectory_point` rows: mean speed and the fraction of steps off the road."""
+    """Per lap, from the `trajectory_point` rows: mean speed, the fraction of steps off the road, and the mean
+    |steer|, gas and brake the car received (after the clip: a sampled pedal below 0 reaches it as 0, so the
+    samples' mean gas exceeds the mode's where μ sits near 0)."""
     trace = np.asarray(trace, np.float64)
-    return {"mean_speed": float(np.mean(trace[:, 3])), "off_road_fraction": 1.0 - float(np.mean(trace[:, 2]))}
+    return {"mean_speed": float(np.mean(trace[:, 3])), "off_road_fraction": 1.0 - float(np.mean(trace[:, 2])),
+            "mean_abs_steer": float(np.mean(np.abs(trace[:, 4]))), "mean_gas": float(np.mean(trace[:, 5])),
+            "mean_brake": float(np.mean(trace[:, 6]))}

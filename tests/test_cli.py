@@ -91,7 +91,7 @@ def test_every_command_has_help():
     for script in ["experiments/demos.py", "experiments/pretrain.py", "experiments/evaluate.py",
                    "experiments/finetune.py", "experiments/stage.py", "experiments/pendulum.py",
                    "experiments/clone_study.py", "experiments/profile.py", "experiments/repro.py", "experiments/random_directions.py", "experiments/finetune_study.py",
-                   "reports/make_report.py", "sweeps/grid.py", "sweeps/bayes.py", "sweeps/publish.py"]:
+                   "experiments/pedal_scaling.py", "reports/make_report.py", "sweeps/grid.py", "sweeps/bayes.py", "sweeps/publish.py"]:
         result = subprocess.run([sys.executable, script, "--help"], cwd=ROOT, capture_output=True, text=True,
                                 timeout=300)
         assert result.returncode == 0 and "usage:" in result.stdout, script

@@ -15,18 +15,19 @@ gas (c < 1 beats c = 1), at this k and, from the same episodes, at the studies' 
 
 from __future__ import annotations
 
+import argparse
 import json
 from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
-from common import ENV_FLAGS, add_groups, command_parser, pinned_pool
+from common import ENV_FLAGS, add_groups, pinned_pool
 from study_folder import medians_at_scales, penalty_scales
 from evaluate import EPISODE_FLAGS
 from tqdm import tqdm
 
 from rtrrl.checkpoint import load_model
-from rtrrl.cli import params_from_args
+from rtrrl.cli import add_params_arguments, params_from_args
 from rtrrl.stages import episode_row
 from rtrrl.tasks import TASKS
 from rtrrl.train.closed_loop import evaluate
@@ -45,21 +46,20 @@ class GasScale(gym.ActionWrapper):
 
 
 def parse_args(argv=None):
-    parser = command_parser(__doc__)
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_params_arguments(parser)
     parser.add_argument("--checkpoints", type=Path, nargs="+", required=True, help="pretrained or fine-tuned .eqx files")
     parser.add_argument("--gas", type=float, nargs="+", default=[0.5, 0.75, 1.0, 1.25], help="gas scales c (1: as is)")
     parser.add_argument("--out", type=Path, required=True, help="JSON with every episode")
     parser.add_argument("--jobs", type=int, default=2, help="checkpoints evaluated side by side, one core each")
-    flags = add_groups(parser, {"episodes": EPISODE_FLAGS, **ENV_FLAGS})
+    flags = add_groups(parser, {"episodes": EPISODE_FLAGS[:1], "CarRacing": ENV_FLAGS["CarRacing"]})
     args = parser.parse_args(argv)
-    if args.task != "carracing":
-        parser.error("--task: the gas pedal is CarRacing's")
     if 1.0 not in args.gas or any(c < 0 for c in args.gas):
         parser.error(f"--gas must hold 1 (the checkpoint as is) and no negative scale, got {args.gas}")
     missing = [str(c) for c in args.checkpoints if not c.is_file()]
     if missing:
         parser.error(f"--checkpoints: no such file: {', '.join(missing)}")
-    args.params = params_from_args(parser, args, flags, TASKS[args.task])
+    args.params = params_from_args(parser, args, flags, TASKS["carracing"])
     if not args.params.env.penalty_k > 0:
         parser.error("--penalty-k (env.penalty_k) must be > 0: the table rescores the returns at other k")
     return args

@@ -25,8 +25,8 @@ import numpy as np
 
 from common import PENALTY_K_FLAG, add_groups, pinned_pool
 from pretrain import add_pretrain_arguments, options_of
-from study_folder import (check_resumable, load_runs, medians_at_scales, penalty_scales, quartiles, save_run,
-                          todo)
+from study_folder import (check_resumable, load_runs, medians_at_scales, penalty_scales, quartiles, run_file,
+                          save_run)
 
 from rtrrl.cells import CELLS
 from rtrrl.cli import add_params_arguments, params_from_args
@@ -99,7 +99,8 @@ def unfinished(out: Path, cells: list[str], seeds: list[int]) -> list[tuple[str,
     """The (cell, seed) runs without a result or without a checkpoint. The results are committed and the
     checkpoints are not, so in a fresh clone the study's own command rebuilds the clones that the fine-tuning
     study needs (and writes their results again: `git diff` then shows whether they came out the same)."""
-    return [(c, s) for c in cells for s in seeds if (c, s) in todo(out, [c], [s]) or not checkpoint_file(out, c, s).exists()]
+    return [(c, s) for c in cells for s in seeds
+            if not run_file(out, c, s).exists() or not checkpoint_file(out, c, s).exists()]
 
 
 def run_one(cell: str, seed: int, args: argparse.Namespace) -> dict:

@@ -8,8 +8,11 @@ Per transition (o_t, a_t, r_t, o_{t+1}), with all forward passes at the current 
     e_A ← γ λ_A e_A + ∇θ_A log π(a_t | h_A,t)                 through the actor's traces, u_t constant
     δ  = r_t + γ (1 − term) v' − v̂_t                          truncation bootstraps, termination doesn't
     θ_C ← θ_C + α_C D(δ e_C)
-    θ_A ← θ_A + α_A D(δ e_A + η_H ∇H − 2β (θ_A − θ_pre))
+    θ_A ← θ_A + α_A D(δ e_A + η_H ∇H − β_π ∇KL(π_θ ‖ π_pre) − 2β (θ_A − θ_pre))
     (h_A', J_A', z') = actor(x; h_A, J_A),   u_{t+1} ~ N(μ(z'), σ(z'))
+
+The anchor term (β_π > 0) keeps the behaviour, not only the parameters, near the clone: π_pre is the
+pretrained actor run on the same inputs with its own recurrent state, and KL is taken per step at h_A,t.
 
 At an episode end (term or trunc) the eligibility traces are cleared, and the actor and critic restart
 from x_start (the new episode's first observation) with fresh states and traces. A step whose update
@@ -58,6 +61,7 @@ class AgentConfig:
     actor_lr: Schedule = Schedule(1e-6)
     critic_lr: Schedule = Schedule(1e-5)
     entropy: float = 0.0
+    anchor: float = 0.0  # β_π of −β_π ∇KL(π_θ(·|h_t) ‖ π_pre(·|h_pre,t)): the pretrained actor as a behaviour anchor
     penalty: float = 1e-5
     penalty_eps: float | None = None  # None: β‖Δθ‖²; else β·sqrt(‖Δθ‖² + ε²), the un-squared norm
     adam: bool = False
@@ -80,7 +84,7 @@ class AgentConfig:
                 raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)}")
         if not 0.0 <= self.actor_b1 < 1.0:
             raise ValueError(f"actor_b1 must be in [0, 1), got {self.actor_b1}")
-        for name in ("entropy", "penalty"):
+        for name in ("entropy", "anchor", "penalty"):
             if not getattr(self, name) >= 0.0:
                 raise ValueError(f"{name} must be ≥ 0, got {getattr(self, name)}")
         if self.feedback not in ("random", "readout"):
@@ -110,6 +114,7 @@ class AgentState(NamedTuple):
     critic_feedback: jax.Array | None
     actor_rec: Recurrent
     critic_rec: Recurrent
+    reference_rec: Recurrent | None  # the pretrained actor on the same inputs (traces None); None without an anchor
     e_actor: RecurrentNet
     e_critic: RecurrentNet
     opt_actor: PyTree
@@ -208,8 +213,10 @@ class Agent:
     @property
     def metric_names(self) -> tuple[str, ...]:
         """Names of the step's metrics: STEP_METRICS (param_distance = ‖θ_A − θ_pre‖₂, the actor's distance from
-        the pretrained one), then sigma_0 … sigma_{A−1}, the policy's σ at the new step."""
-        return STEP_METRICS + tuple(f"sigma_{i}" for i in range(self.policy.action_size))
+        the pretrained one), with an anchor kl_reference (KL_t+1 of `actor_gradients`, at the new step), then
+        sigma_0 … sigma_{A−1}, the policy's σ at the new step."""
+        kl = ("kl_reference",) if self.config.anchor > 0.0 else ()
+        return STEP_METRICS + kl + tuple(f"sigma_{i}" for i in range(self.policy.action_size))
 
     @property
     def rule_actor(self) -> UpdateRule:
@@ -245,8 +252,9 @@ class Agent:
         k_actor, k_critic, k_fa, k_fc, k_run = jax.random.split(key, 5)
         actor = actor if actor is not None else self.new_actor(k_actor, dtype)
         critic = self.new_critic(k_critic, dtype, actor if self.config.critic_init == "actor" else None)
-        blank = lambda net: Recurrent(
-            net.cell.init_state(), net.cell.init_traces(), jnp.zeros(self.obs_size, dtype), jnp.zeros(net.out_size, dtype)
+        blank = lambda net, traced=True: Recurrent(
+            net.cell.init_state(), net.cell.init_traces() if traced else None, jnp.zeros(self.obs_size, dtype),
+            jnp.zeros(net.out_size, dtype),
         )
         i32 = lambda v: jnp.asarray(v, jnp.int32)
         feedback = lambda net, k: net.feedback_matrix(k) if self.config.feedback == "random" else None
@@ -254,6 +262,7 @@ class Agent:
             actor=actor, critic=critic, actor_pre=actor, good=(actor, critic),
             actor_feedback=feedback(actor, k_fa), critic_feedback=feedback(critic, k_fc),
             actor_rec=blank(actor), critic_rec=blank(critic),
+            reference_rec=blank(actor, traced=False) if self.config.anchor > 0.0 else None,
             e_actor=_zeros(actor), e_critic=_zeros(critic),
             opt_actor=self.rule_actor.init(actor), opt_critic=self.rule_critic.init(critic),
             u=jnp.zeros(self.policy.action_size, dtype), discount=jnp.ones((), dtype), key=k_run,
@@ -265,6 +274,13 @@ class Agent:
     def _advance(net: RecurrentNet, rec: Recurrent, x, reset) -> Recurrent:
         state, traces, z = net.step_traced(rec.state, rec.traces, x, reset)
         return Recurrent(state, traces, x, z)
+
+    @staticmethod
+    def _advance_untraced(net: RecurrentNet, rec: Recurrent | None, x, reset) -> Recurrent | None:
+        if rec is None:
+            return None
+        state, z = net.step(rec.state, x, reset)
+        return Recurrent(state, None, x, z)
 
     def _sample(self, s: AgentState, actor_rec: Recurrent):
         key, k = jax.random.split(s.key)
@@ -279,12 +295,15 @@ class Agent:
         """Observe the first observation of a run; returns the first action."""
         actor_rec = self._advance(s.actor, s.actor_rec, x, True)
         critic_rec = self._advance(s.critic, s.critic_rec, x, True)
+        reference_rec = self._advance_untraced(s.actor_pre, s.reference_rec, x, True)
         u, key = self._sample(s, actor_rec)
-        s = s._replace(actor_rec=actor_rec, critic_rec=critic_rec, u=u, key=key, discount=jnp.ones_like(s.discount))
+        s = s._replace(actor_rec=actor_rec, critic_rec=critic_rec, reference_rec=reference_rec, u=u, key=key,
+                       discount=jnp.ones_like(s.discount))
         return s, self._action(u)
 
     def actor_gradients(self, s: AgentState):
-        """(∇θ_A log π(a_t | h_A,t), ∇θ_A H_t) through the actor's traces, u_t held constant.
+        """(∇θ_A log π(a_t | h_A,t), ∇θ_A (η_H H_t − β_π KL_t)) through the actor's traces, u_t held constant; the
+        second is None when η_H = β_π = 0. KL_t = KL(π_θ(·|h_A,t) ‖ π_pre(·|h_pre,t)) (`TanhGaussian.kl`).
 
         With `natural_score` the head's score ∂log π/∂z is scaled by σ² per action dimension (both the μ and
         the s half): for μ this is the natural gradient of the Gaussian, u − μ instead of (u − μ)/σ² (its
@@ -301,10 +320,15 @@ class Agent:
             learned = jnp.asarray(self.config.learned_dims, dz_logp.dtype)
             dz_logp = dz_logp * jnp.concatenate([learned, learned])
         g_logp = s.actor.grads(rec.state, rec.traces, rec.x, dz_logp, s.actor_feedback)
-        if self.config.entropy == 0.0:
+        c = self.config
+        if c.entropy == 0.0 and c.anchor == 0.0:
             return g_logp, None
-        dz_ent = jax.grad(self.policy.entropy)(rec.z)
-        return g_logp, s.actor.grads(rec.state, rec.traces, rec.x, dz_ent, s.actor_feedback)
+        dz_direct = jnp.zeros_like(rec.z)
+        if c.entropy > 0.0:
+            dz_direct = dz_direct + c.entropy * jax.grad(self.policy.entropy)(rec.z)
+        if c.anchor > 0.0:
+            dz_direct = dz_direct - c.anchor * jax.grad(self.policy.kl)(rec.z, s.reference_rec.z)
+        return g_logp, s.actor.grads(rec.state, rec.traces, rec.x, dz_direct, s.actor_feedback)
 
     def critic_gradient(self, s: AgentState):
         """∇θ_C v̂(h_C,t) through the critic's traces."""
@@ -328,14 +352,14 @@ class Agent:
         v_now, v_next = s.critic_rec.z[0], critic_next.z[0]
         td = reward + c.gamma * (1.0 - terminated.astype(v_next.dtype)) * v_next - v_now
         # eligibility traces
-        g_logp, g_ent = self.actor_gradients(s)
+        g_logp, g_direct = self.actor_gradients(s)
         e_actor = _axpy(c.gamma * c.lambda_actor, s.e_actor, g_logp)
         e_critic = _axpy(c.gamma * c.lambda_critic, s.e_critic, self.critic_gradient(s))
         # updates (ascent directions)
         d_critic = jax.tree.map(lambda e: td * e, e_critic)
         d_actor = jax.tree.map(lambda e: s.discount * td * e, e_actor)
-        if g_ent is not None:
-            d_actor = _axpy(c.entropy, g_ent, d_actor)
+        if g_direct is not None:
+            d_actor = _axpy(1.0, g_direct, d_actor)
         if c.penalty > 0.0:
             d_actor = _axpy(-1.0, self.penalty_gradient(s.actor, s.actor_pre), d_actor)
         size = lambda e, bound: None if bound is None else jnp.maximum(jnp.abs(td), 1.0) * _tree_l1(e)
@@ -380,6 +404,10 @@ class Agent:
         restart = jnp.logical_or(jnp.logical_or(done, restore), ~states_ok)
         actor_rec, critic_rec = self.continue_or_restart(s, actor, critic, proposal.critic_next, x_next, x_start,
                                                          restart, batch_axis)
+        reference_rec = cond_or_select(
+            restart, lambda: self._advance_untraced(s.actor_pre, s.reference_rec, x_start, True),
+            lambda: self._advance_untraced(s.actor_pre, s.reference_rec, x_next, False), batch_axis,
+        ) if c.anchor > 0.0 else None
         clear = lambda tree: jax.tree.map(lambda t: jnp.where(restart, jnp.zeros_like(t), t), tree)
         e_actor, e_critic = clear(kept.e_actor), clear(kept.e_critic)
         good = jax.tree.map(
@@ -388,7 +416,7 @@ class Agent:
         discount = jnp.where(restart, 1.0, s.discount * c.gamma) if c.discount_accumulator else s.discount
 
         s = s._replace(
-            actor=actor, critic=critic, good=good, actor_rec=actor_rec, critic_rec=critic_rec,
+            actor=actor, critic=critic, good=good, actor_rec=actor_rec, critic_rec=critic_rec, reference_rec=reference_rec,
             e_actor=e_actor, e_critic=e_critic, opt_actor=kept.opt_actor, opt_critic=kept.opt_critic,
             discount=discount, step=s.step + ok.astype(jnp.int32), guard=guard,
         )
@@ -398,6 +426,7 @@ class Agent:
         metrics = jnp.concatenate([
             jnp.stack([td, proposal.v_now, self.policy.entropy(s.actor_rec.z), (~ok), restore, proposal.lr_actor,
                        done, distance]),
+            jnp.stack([self.policy.kl(actor_rec.z, reference_rec.z)]) if c.anchor > 0.0 else jnp.zeros(0, td.dtype),
             self.policy.split(s.actor_rec.z)[1],
         ]).astype(td.dtype)
         return s, self._action(u), metrics

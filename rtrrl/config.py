@@ -95,6 +95,7 @@ class FinetuneConfig:
     decay: Literal["constant", "linear", "cosine", "exponential"] = _RTRRL.actor_lr.decay
     decay_steps: int = num(_RTRRL.actor_lr.decay_steps, ge=1)
     entropy: float = num(_RTRRL.entropy, ge=0)
+    anchor: float = num(_RTRRL.anchor, ge=0)  # β_π: RTRRL's actor is pulled toward the clone's action distribution (KL)
     penalty: float = num(_RTRRL.penalty, ge=0)
     adam: bool = _RTRRL.adam
     critic_adam: bool | None = _RTRRL.critic_adam  # None: as `adam`
@@ -119,7 +120,8 @@ class FinetuneConfig:
             gamma=self.gamma, lambda_actor=self.lam, lambda_critic=self.lam,
             actor_lr=Schedule(self.actor_lr, self.warmup_steps, self.decay, self.decay_steps,
                               delay_steps=self.delay_steps),
-            critic_lr=Schedule(self.critic_lr), entropy=self.entropy, penalty=self.penalty, adam=self.adam,
+            critic_lr=Schedule(self.critic_lr), entropy=self.entropy, anchor=self.anchor, penalty=self.penalty,
+            adam=self.adam,
             critic_adam=self.critic_adam, actor_b1=self.actor_b1, critic_init=self.critic_init, clip_norm=self.clip_norm, feedback=self.feedback,
             natural_score=self.natural_score, actor_bound=self.actor_bound, critic_bound=self.critic_bound,
             sigma_max=self.sigma_max, learned_dims=learned,

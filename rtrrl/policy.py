@@ -108,6 +108,13 @@ class TanhGaussian:
         _, sigma = self.split(z)
         return jnp.sum(jnp.log(sigma) + LOG_SQRT_2PI + 0.5)
 
+    def kl(self, z: jax.Array, z_ref: jax.Array) -> jax.Array:
+        """KL(π_z ‖ π_z_ref) = Σ_dims [log(σ_ref/σ) + (σ² + (μ − μ_ref)²) / (2σ_ref²) − ½]: the pre-squash
+        Gaussians' KL, which is that of the squashed policies (the squash is a bijection)."""
+        mu, sigma = self.split(z)
+        mu_ref, sigma_ref = self.split(z_ref)
+        return jnp.sum(jnp.log(sigma_ref / sigma) + (sigma**2 + (mu - mu_ref) ** 2) / (2.0 * sigma_ref**2) - 0.5)
+
     def mode(self, z: jax.Array) -> jax.Array:
         """The evaluation action: m ⊙ tanh(μ)."""
         mu, _ = self.split(z)

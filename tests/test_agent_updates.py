@@ -309,3 +309,38 @@ def test_a_critic_started_from_the_actor_has_its_cell_and_values_zero_until_it_l
             assert all(np.array_equal(a, b) for a, b in zip(jax.tree.leaves(s.actor_pre.cell), jax.tree.leaves(pretrained.cell)))
     with pytest.raises(ValueError, match="critic_init"):
         AgentConfig(critic_init="demos")
+
+
+def test_policy_kl_matches_a_monte_carlo_estimate_of_the_squashed_policies():
+    """KL(π_z ‖ π_ref) of the tanh-squashed policies, estimated from samples as E[log π_z(a) − log π_ref(a)]."""
+    agent, _ = make(AgentConfig())
+    z, z_ref = jnp.array([0.3, -0.2, -1.0, 0.4]), jnp.array([0.1, 0.2, -0.5, -0.3])
+    u = jax.vmap(lambda k: agent.policy.sample(k, z))(jax.random.split(jax.random.PRNGKey(1), 200_000))
+    log_ratio = jax.vmap(lambda u: agent.policy.log_prob(z, u) - agent.policy.log_prob(z_ref, u))(u)
+    assert float(agent.policy.kl(z, z_ref)) == pytest.approx(float(jnp.mean(log_ratio)), abs=5e-3)
+    assert float(agent.policy.kl(z, z)) == pytest.approx(0.0, abs=1e-6)
+
+
+def test_the_anchor_pulls_the_actors_action_distribution_back_to_the_clones():
+    """With δ = 0 and no penalty, one SGD step of the anchor lowers the KL from the pretrained actor at the same
+    state, and its readout-bias gradient is −β_π ∂KL/∂z. kl_reference is the KL against the clone run from the
+    start on the same inputs."""
+    config = AgentConfig(actor_lr=Schedule(1e-2), critic_lr=Schedule(0.0), penalty=0.0, anchor=0.5, gamma=0.0)
+    agent, s = make(config)
+    assert agent.metric_names == STEP_METRICS + ("kl_reference", "sigma_0", "sigma_1")
+    moved = eqx.tree_at(lambda a: a.readout.bias, s.actor, s.actor.readout.bias + jnp.array([0.4, -0.3, 0.5, 0.2]))
+    s = s._replace(actor=moved)
+    s, _ = agent.begin(s, jnp.ones(3))
+    _, g_direct = agent.actor_gradients(s)
+    expected = -0.5 * jax.grad(agent.policy.kl)(s.actor_rec.z, s.reference_rec.z)
+    np.testing.assert_allclose(g_direct.readout.bias, expected, rtol=1e-5)
+
+    rec, kl = s.actor_rec, lambda actor: float(agent.policy.kl(actor.readout(actor.cell.output(rec.state, rec.x)),
+                                                                s.reference_rec.z))
+    s2, _, m = agent.step(s, jnp.full(3, 0.5), float(s.critic_rec.z[0]), F, F, jnp.ones(3))
+    assert abs(float(m[0])) < 1e-6 and kl(s2.actor) < kl(s.actor) - 1e-3
+    # the clone's own forward pass over the same inputs
+    state, _ = s.actor_pre.step(s.actor_pre.cell.init_state(), jnp.ones(3), True)
+    _, z_ref = s.actor_pre.step(state, jnp.full(3, 0.5), False)
+    named = dict(zip(agent.metric_names, np.asarray(m)))
+    assert named["kl_reference"] == pytest.approx(float(agent.policy.kl(s2.actor_rec.z, z_ref)), rel=1e-5)

@@ -43,6 +43,7 @@ finetune:         # the paper's RTRRL table
   decay: constant
   decay_steps: 10000
   entropy: 0.0
+  anchor: 0.0         # beta_pi: -beta_pi grad KL(pi_theta || pi_clone) per step, the clone run on the same frames; 0: off
   penalty: 1.0e-5
   adam: false
   critic_adam: null   # Adam for the critic only (true/false); null: as adam

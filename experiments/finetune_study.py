@@ -35,7 +35,7 @@ from tqdm import tqdm
 
 from rtrrl.cells import CELLS
 from rtrrl.cli import add_params_arguments, params_from_args
-from rtrrl.config import ConfigError, load_params, params_to_dict
+from rtrrl.config import ConfigError, Params, load_params, params_to_dict
 from rtrrl.paper import CARRACING_AFTER_FINETUNING, CARRACING_SHIFT
 from rtrrl.recovery import recovered, shift_milestones
 from rtrrl.tasks import DEFAULT_TASK, TASKS
@@ -78,10 +78,13 @@ def diverged_note(runs: list[dict]) -> str:
 
 
 def summarise(runs: list[dict], cells: list[str], algo: str) -> tuple[dict, str]:
-    """Per cell: before and after (median, IQR over seeds × tracks), Δ median, seeds improved; JSON and Markdown."""
+    """Per cell: before and after (median, IQR over seeds × tracks), Δ median, the paired Δ (median over the
+    episodes of after − before on the same clone and track, and how many rose: far less noisy than the Δ of two
+    medians of clones that differ by hundreds), seeds improved; JSON and Markdown."""
     summary, lines = {}, [
-        "| cell | before (mode) | after | Δ median | seeds whose median rose | speed before → after | paper after (mean ± std) |",
-        "|---|---|---|---|---|---|---|",
+        "| cell | before (mode) | after | Δ median | paired Δ (episodes that rose) | seeds whose median rose "
+        "| speed before → after | paper after (mean ± std) |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for cell in cells:
         everything = [r for r in runs if r["cell"] == cell]
@@ -90,22 +93,24 @@ def summarise(runs: list[dict], cells: list[str], algo: str) -> tuple[dict, str]
         if everything and not mine:
             summary[cell] = {"seeds_diverged": sorted(r["seed"] for r in everything)}
             lines.append(f"| {cell} | {quartiles([e['return'] for r in everything for e in r['before']])} | every run "
-                         f"diverged | | 0 of 0{diverged_note(everything)} | | {mean:.1f} ± {std:.1f} |")
+                         f"diverged | | | 0 of 0{diverged_note(everything)} | | {mean:.1f} ± {std:.1f} |")
         if not mine:
             continue
         returns = {when: [e["return"] for r in mine for e in r[when]] for when in ("before", "after")}
         speed = {when: float(np.median([e["mean_speed"] for r in mine for e in r[when]])) for when in ("before", "after")}
         rose = sum(np.median([e["return"] for e in r["after"]]) > np.median([e["return"] for e in r["before"]])
                    for r in mine)
+        paired = [a["return"] - b["return"] for r in mine for b, a in zip(r["before"], r["after"], strict=True)]
         diverged = diverged_note(everything)
         delta = float(np.median(returns["after"]) - np.median(returns["before"]))
         summary[cell] = {"seeds": sorted(r["seed"] for r in mine), "median_before": float(np.median(returns["before"])),
                          "median_after": float(np.median(returns["after"])), "delta_median": delta,
-                         "seeds_improved": int(rose), "speed_before": speed["before"], "speed_after": speed["after"],
+                         "delta_paired_median": float(np.median(paired)),
+                         "episodes_improved": int(sum(d > 0 for d in paired)), "seeds_improved": int(rose), "speed_before": speed["before"], "speed_after": speed["after"],
                          "seeds_diverged": sorted(r["seed"] for r in everything if "diverged" in r),
                          "returns_before": returns["before"], "returns_after": returns["after"]}
         lines.append(f"| {cell} | {quartiles(returns['before'])} | {quartiles(returns['after'])} | {delta:+.1f} | "
-                     f"{rose} of {len(mine)}{diverged} | {speed['before']:.0f} → {speed['after']:.0f} | {mean:.1f} ± {std:.1f} |")
+                     f"{np.median(paired):+.1f} ({sum(d > 0 for d in paired)} of {len(paired)}) | {rose} of {len(mine)}{diverged} | {speed['before']:.0f} → {speed['after']:.0f} | {mean:.1f} ± {std:.1f} |")
     return summary, "\n".join(lines)
 
 
@@ -196,7 +201,7 @@ def main(argv=None):
     args = parse_args(argv)
     started = time.perf_counter()
     recipe = {"algo": args.algo, **({"shift": True} if args.shift else {}), "params": params_to_dict(args.params)}
-    check_resumable(args.out, recipe)
+    check_resumable(args.out, recipe, defaults={"params": params_to_dict(Params())})  # older studies lack new keys
     missing = todo(args.out, args.cells, args.seeds)
     with pinned_pool(args.jobs) as pool:
         futures = [pool.submit(run_one, cell, seed, args) for cell, seed in missing]

@@ -14,8 +14,23 @@ from rtrrl.envs.carracing import rescored_return
 PENALTY_SCALES = (0.1, 0.05, 0.02, 0.0)
 
 
-def check_resumable(out: Path, settings: dict) -> None:
-    """Runs in OUT resume only under the settings that made them; anything else is a new study."""
+def with_added_defaults(stored, now, defaults):
+    """`stored` (nested dicts) with the keys only `now` has filled in where `now` holds their value in `defaults`:
+    a setting added to the code after the study was made, at the value that keeps the old behaviour."""
+    if not all(isinstance(d, dict) for d in (stored, now, defaults)):
+        return stored
+    filled = dict(stored)
+    for key, value in now.items():
+        if key in stored:
+            filled[key] = with_added_defaults(stored[key], value, defaults.get(key))
+        elif key in defaults and value == defaults[key]:
+            filled[key] = value
+    return filled
+
+
+def check_resumable(out: Path, settings: dict, defaults: dict | None = None) -> None:
+    """Runs in OUT resume only under the settings that made them; anything else is a new study. With `defaults`
+    (the settings of the code's defaults), a setting the stored file lacks counts as its default."""
     path = out / "settings.json"
     if not path.exists():
         if (out / "runs").exists() or (out / "demos").exists():
@@ -24,7 +39,7 @@ def check_resumable(out: Path, settings: dict) -> None:
         out.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps(settings, indent=1))
         return
-    stored = json.loads(path.read_text())
+    stored = with_added_defaults(json.loads(path.read_text()), settings, defaults or {})
     changed = [f"{k}: {stored.get(k)!r} there, {settings.get(k)!r} now" for k in sorted(set(stored) | set(settings))
                if stored.get(k) != settings.get(k)]
     if changed:

@@ -14,6 +14,7 @@ the end-to-end RTRRL fine-tuning run (`rtrrl.train.lap_run.rtrrl_finetune`, `--l
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import hashlib
 import json
 import os
@@ -135,12 +136,19 @@ def bench_agent(hidden_sizes, input_size: int, calls: int, n_vmapped: int = 5) -
             row[f"{n_vmapped}_vmapped"] = latency(lambda b, *a: batched.step(b, *a)[0], stacked, *batch_args,
                                                   calls=calls // 5)
             row["vmapped_over_single"] = row[f"{n_vmapped}_vmapped"]["median_ms"] / row["agent_step"]["median_ms"]
+            anchored = dataclasses.replace(agent, config=AgentConfig(anchor=1.0))  # + the clone's forward pass
+            anchored_state = anchored.init(jax.random.PRNGKey(0))
+            anchored_step = anchored.compile(anchored_state)
+            row["agent_step_anchored"] = latency(lambda b, *a: anchored_step.step(b, *a)[0],
+                                                 anchored_step.pack(anchored_state), *args, calls=calls)
+            row["anchored_over_plain"] = row["agent_step_anchored"]["median_ms"] / row["agent_step"]["median_ms"]
             rows.append(row)
             print(
                 f"{name:11s} H={H:4d}  agent step {row['agent_step']['median_ms']:.3f} ms "
                 f"(p99 {row['agent_step']['p99_ms']:.3f})   {n_vmapped} separate "
                 f"{row[f'{n_vmapped}_separate']['median_ms']:.3f} ms   {n_vmapped} vmapped "
-                f"{row[f'{n_vmapped}_vmapped']['median_ms']:.3f} ms ({row['vmapped_over_single']:.2f}× one)",
+                f"{row[f'{n_vmapped}_vmapped']['median_ms']:.3f} ms ({row['vmapped_over_single']:.2f}× one)   "
+                f"anchored {row['agent_step_anchored']['median_ms']:.3f} ms ({row['anchored_over_plain']:.2f}×)",
                 flush=True,
             )
     return rows

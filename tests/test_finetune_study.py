@@ -102,7 +102,19 @@ def test_a_diverged_run_is_counted_not_averaged():
     assert summary["lru"]["median_before"] == 100.0 and summary["lru"]["median_after"] == 300.0
     assert summary["lru"]["seeds_diverged"] == [1] and "1 of 1 (1 diverged)" in table
     _, table = finetune_study.summarise(runs[1:], ["lru"], "rtrrl")
-    assert "| lru | -500.0 [-500.0, -500.0] | every run diverged | | 0 of 0 (1 diverged) |" in table
+    assert "| lru | -500.0 [-500.0, -500.0] | every run diverged | | | 0 of 0 (1 diverged) |" in table
+
+
+def test_the_paired_change_compares_each_episode_with_the_same_clone_on_the_same_track():
+    """Clone 0 drives well on one track and badly on the other; both rise by 10. Clone 1 falls by 30 on each. The
+    Δ of the two medians (50 → 20) mixes clones; the paired Δ is the median of +10, +10, −30, −30 over the
+    episodes, and two of the four rose."""
+    ep = lambda ret: {"return": ret, "mean_speed": 40.0}
+    runs = [{"cell": "lru", "seed": 0, "before": [ep(900.0), ep(-900.0)], "after": [ep(910.0), ep(-890.0)]},
+            {"cell": "lru", "seed": 1, "before": [ep(100.0), ep(0.0)], "after": [ep(70.0), ep(-30.0)]}]
+    summary, table = finetune_study.summarise(runs, ["lru"], "rtrrl")
+    assert summary["lru"]["delta_paired_median"] == -10.0 and summary["lru"]["episodes_improved"] == 2
+    assert "| -10.0 (2 of 4) | 1 of 2 |" in table
 
 
 def test_before_and_after_are_rescored_at_other_penalty_scales_without_the_diverged_runs():
@@ -116,3 +128,21 @@ def test_before_and_after_are_rescored_at_other_penalty_scales_without_the_diver
     assert summary["lru"]["0.1"] == pytest.approx({"before": 400.0, "after": 550.0})
     assert summary["lru"]["0.0"] == {"before": 500.0, "after": 600.0} and "ctrnn" not in summary
     assert lines[3].startswith("| cell | k = 0.02 | k = 0.1 |") and lines[-1].startswith("| lru | 480.0 → 590.0 | 400.0 → 550.0 |")
+
+
+def test_a_study_made_before_a_setting_existed_resumes_at_that_settings_default(tmp_path):
+    """Stored settings without finetune.anchor (the study predates it) resume with the default anchor 0 and
+    refuse any other value, naming the params."""
+    from study_folder import check_resumable
+
+    from rtrrl.config import Params, params_to_dict
+
+    defaults = {"params": params_to_dict(Params())}
+    old = {"algo": "rtrrl", "params": params_to_dict(Params())}
+    del old["params"]["finetune"]["anchor"]
+    (tmp_path / "settings.json").write_text(json.dumps(old))
+    check_resumable(tmp_path, {"algo": "rtrrl", "params": params_to_dict(Params())}, defaults)
+    anchored = params_to_dict(Params())
+    anchored["finetune"]["anchor"] = 1.0
+    with pytest.raises(SystemExit, match="params: "):
+        check_resumable(tmp_path, {"algo": "rtrrl", "params": anchored}, defaults)

@@ -14,6 +14,7 @@ Fields (all required):
 from __future__ import annotations
 
 import json
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -47,7 +48,7 @@ class Episode:
 def save_episode(path: Path, episode: Episode) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp.npz")
+    tmp = path.with_suffix(f".{os.getpid()}.tmp.npz")  # a process of its own: two studies may record one folder
     np.savez_compressed(
         tmp, obs=episode.obs.astype(np.uint8), action=episode.action.astype(np.float32),
         reward=episode.reward.astype(np.float32), track_seed=np.int64(episode.track_seed),

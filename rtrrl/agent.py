@@ -276,9 +276,7 @@ class Agent:
         return Recurrent(state, traces, x, z)
 
     @staticmethod
-    def _advance_untraced(net: RecurrentNet, rec: Recurrent | None, x, reset) -> Recurrent | None:
-        if rec is None:
-            return None
+    def _advance_untraced(net: RecurrentNet, rec: Recurrent, x, reset) -> Recurrent:
         state, z = net.step(rec.state, x, reset)
         return Recurrent(state, None, x, z)
 
@@ -295,7 +293,8 @@ class Agent:
         """Observe the first observation of a run; returns the first action."""
         actor_rec = self._advance(s.actor, s.actor_rec, x, True)
         critic_rec = self._advance(s.critic, s.critic_rec, x, True)
-        reference_rec = self._advance_untraced(s.actor_pre, s.reference_rec, x, True)
+        reference_rec = (None if s.reference_rec is None
+                         else self._advance_untraced(s.actor_pre, s.reference_rec, x, True))
         u, key = self._sample(s, actor_rec)
         s = s._replace(actor_rec=actor_rec, critic_rec=critic_rec, reference_rec=reference_rec, u=u, key=key,
                        discount=jnp.ones_like(s.discount))
@@ -371,10 +370,11 @@ class Agent:
         return Proposal(learned, td, v_now, lr_actor, critic_next)
 
     def continue_or_restart(self, s: AgentState, actor, critic, critic_next: Recurrent, x_next, x_start, restart,
-                            batch_axis) -> tuple[Recurrent, Recurrent]:
+                            batch_axis) -> tuple[Recurrent, Recurrent, Recurrent | None]:
         """Both networks' next time step: continue at x_next (at the pre-update parameters, like every forward
         pass; the critic's continuation is `critic_next`), or restart at x_start with the parameters the next
-        update will use (`actor`, `critic`: after a restore, the good ones)."""
+        update will use (`actor`, `critic`: after a restore, the good ones). The anchor's clone, if any, follows
+        on the same input."""
         actor_rec = cond_or_select(
             restart, lambda: self._advance(actor, s.actor_rec, x_start, True),
             lambda: self._advance(s.actor, s.actor_rec, x_next, False), batch_axis,
@@ -382,7 +382,13 @@ class Agent:
         critic_rec = cond_or_select(
             restart, lambda: self._advance(critic, s.critic_rec, x_start, True), lambda: critic_next, batch_axis
         )
-        return actor_rec, critic_rec
+        if s.reference_rec is None:
+            return actor_rec, critic_rec, None
+        reference_rec = cond_or_select(
+            restart, lambda: self._advance_untraced(s.actor_pre, s.reference_rec, x_start, True),
+            lambda: self._advance_untraced(s.actor_pre, s.reference_rec, x_next, False), batch_axis,
+        )
+        return actor_rec, critic_rec, reference_rec
 
     def step(self, s: AgentState, x_next, reward, terminated, truncated, x_start, batch_axis: str | None = None):
         """One RTRRL update for the transition into x_next; returns (state, next action, metrics).
@@ -402,12 +408,8 @@ class Agent:
         actor, critic = jax.tree.map(lambda g, p: jnp.where(restore, g, p), s.good, (kept.actor, kept.critic))
 
         restart = jnp.logical_or(jnp.logical_or(done, restore), ~states_ok)
-        actor_rec, critic_rec = self.continue_or_restart(s, actor, critic, proposal.critic_next, x_next, x_start,
-                                                         restart, batch_axis)
-        reference_rec = cond_or_select(
-            restart, lambda: self._advance_untraced(s.actor_pre, s.reference_rec, x_start, True),
-            lambda: self._advance_untraced(s.actor_pre, s.reference_rec, x_next, False), batch_axis,
-        ) if c.anchor > 0.0 else None
+        actor_rec, critic_rec, reference_rec = self.continue_or_restart(
+            s, actor, critic, proposal.critic_next, x_next, x_start, restart, batch_axis)
         clear = lambda tree: jax.tree.map(lambda t: jnp.where(restart, jnp.zeros_like(t), t), tree)
         e_actor, e_critic = clear(kept.e_actor), clear(kept.e_critic)
         good = jax.tree.map(
@@ -426,7 +428,7 @@ class Agent:
         metrics = jnp.concatenate([
             jnp.stack([td, proposal.v_now, self.policy.entropy(s.actor_rec.z), (~ok), restore, proposal.lr_actor,
                        done, distance]),
-            jnp.stack([self.policy.kl(actor_rec.z, reference_rec.z)]) if c.anchor > 0.0 else jnp.zeros(0, td.dtype),
+            jnp.zeros(0, td.dtype) if reference_rec is None else jnp.stack([self.policy.kl(actor_rec.z, reference_rec.z)]),
             self.policy.split(s.actor_rec.z)[1],
         ]).astype(td.dtype)
         return s, self._action(u), metrics

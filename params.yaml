@@ -28,6 +28,7 @@ env:
   eval_tracks: [10001, 10002, 10003]
   finetune_track: 20000
   new_track_every_lap: false  # true: fine-tuning lap k on track finetune_track + k (else every lap on it)
+  track_per_seed: false  # true: seed s fine-tunes on track finetune_track + 1000*s (a recipe judged on several tracks)
   renderer: fast     # CarRacing: fast (rtrrl.envs.fast_carracing, byte-identical frames, ~3x faster steps) or stock (gymnasium)
   tile_shaping: false  # CarRacing learners (RTRRL, PPO) add potential-based shaping of the tile reward; returns stay the env's
   centre_shaping: false # ... and of the centreline penalty (its change per step instead of its level)

@@ -28,6 +28,7 @@ RUN_FLAGS = [
     Flag("--laps", "laps", "laps to drive"),
     Flag("--track-seed", "env.finetune_track", "CarRacing track of every lap (of lap 0 with --new-track-every-lap)"),
     Flag("--new-track-every-lap", "env.new_track_every_lap", "CarRacing: lap k on track --track-seed + k"),
+    Flag("--track-per-seed", "env.track_per_seed", "CarRacing: seed s on track --track-seed + 1000·s"),
 ]
 SHIFT_FLAGS = [
     Flag("--shift-delta", "shift_delta", "steering offset δ_s (CarRacing: action units; LineTracking: rad); "

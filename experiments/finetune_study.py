@@ -35,6 +35,7 @@ from tqdm import tqdm
 
 from rtrrl.cells import CELLS
 from rtrrl.cli import add_params_arguments, params_from_args
+from rtrrl.comparison import paired_change
 from rtrrl.config import ConfigError, Params, load_params, params_to_dict
 from rtrrl.paper import CARRACING_AFTER_FINETUNING, CARRACING_SHIFT
 from rtrrl.recovery import recovered, shift_milestones
@@ -100,17 +101,16 @@ def summarise(runs: list[dict], cells: list[str], algo: str) -> tuple[dict, str]
         speed = {when: float(np.median([e["mean_speed"] for r in mine for e in r[when]])) for when in ("before", "after")}
         rose = sum(np.median([e["return"] for e in r["after"]]) > np.median([e["return"] for e in r["before"]])
                    for r in mine)
-        paired = [a["return"] - b["return"] for r in mine for b, a in zip(r["before"], r["after"], strict=True)]
+        paired, rose_episodes = paired_change(*([e["return"] for r in mine for e in r[when]] for when in ("before", "after")))
         diverged = diverged_note(everything)
         delta = float(np.median(returns["after"]) - np.median(returns["before"]))
         summary[cell] = {"seeds": sorted(r["seed"] for r in mine), "median_before": float(np.median(returns["before"])),
                          "median_after": float(np.median(returns["after"])), "delta_median": delta,
-                         "delta_paired_median": float(np.median(paired)),
-                         "episodes_improved": int(sum(d > 0 for d in paired)), "seeds_improved": int(rose), "speed_before": speed["before"], "speed_after": speed["after"],
+                         "delta_paired_median": paired, "episodes_improved": rose_episodes, "seeds_improved": int(rose), "speed_before": speed["before"], "speed_after": speed["after"],
                          "seeds_diverged": sorted(r["seed"] for r in everything if "diverged" in r),
                          "returns_before": returns["before"], "returns_after": returns["after"]}
         lines.append(f"| {cell} | {quartiles(returns['before'])} | {quartiles(returns['after'])} | {delta:+.1f} | "
-                     f"{np.median(paired):+.1f} ({sum(d > 0 for d in paired)} of {len(paired)}) | {rose} of {len(mine)}{diverged} | {speed['before']:.0f} → {speed['after']:.0f} | {mean:.1f} ± {std:.1f} |")
+                     f"{paired:+.1f} ({rose_episodes} of {len(returns['after'])}) | {rose} of {len(mine)}{diverged} | {speed['before']:.0f} → {speed['after']:.0f} | {mean:.1f} ± {std:.1f} |")
     return summary, "\n".join(lines)
 
 

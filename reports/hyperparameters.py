@@ -13,11 +13,13 @@ STUDIES = Path(__file__).resolve().parents[1] / "sweeps/studies"
 PAPER_GRID = {"actor_lr": "1e-3, 1e-4, 1e-5, 1e-6", "critic_lr": "1e-3, 1e-4, 1e-5", "entropy": "0, 1e-3, 1e-4",
               "penalty": "0, 1e-2, 1e-4, 1e-5", "warmup_steps": "0, 1000, 3000, 10000"}
 PAPER_BAYES = {"actor_lr": "[1e-7, 1e-4]", "critic_lr": "[1e-5, 1e-2]", "penalty": "0, 1e-2, 1e-5",
-               "warmup_steps": "0, 1000, 3000", "decay": "(schedules: not listed)"}
+               "warmup_steps": "0, 1000, 3000", "decay": "(schedules: not listed)", "anchor": "— (ours)"}
 PAPER_FINAL = {"gamma": 0.99, "lam": 0.95, "actor_lr": 1e-6, "critic_lr": 1e-5, "entropy": 0.0, "penalty": 1e-5}
 NAMES = {"actor_lr": "actor learning rate α_A", "critic_lr": "critic learning rate α_C", "entropy": "entropy η_H",
          "penalty": "parameter-change penalty η_P", "warmup_steps": "actor lr warmup steps", "decay": "actor lr decay",
-         "gamma": "discount γ", "lam": "trace decay λ"}
+         "gamma": "discount γ", "lam": "trace decay λ", "anchor": "behaviour anchor β_π"}
+OBJECTIVE_WORDS = {"median": "median evaluation return (mode, tracks × seeds)",
+                   "paired": "paired change, the median over episodes (mode, tracks × seeds) of after − before"}
 
 
 def read_studies(folder: Path = STUDIES) -> list[dict]:
@@ -30,9 +32,10 @@ def _fmt(value) -> str:
 
 def _header(study: dict) -> str:
     states = ", ".join(f"{n} {s.lower()}" for s, n in study["states"].items())
-    return (f"Study `{study['study']}` ({study['cell']}, profile `{study['profile'] or 'params.yaml'}`; {states}; "
+    overrides = "".join(f" `--set {item}`" for item in study.get("overrides", []))
+    return (f"Study `{study['study']}` ({study['cell']}, profile `{study['profile'] or 'params.yaml'}`{overrides}; {states}; "
             f"{study['wall_seconds'] / 3600:.1f} h from the first trial's start to the last one's end; "
-            f"files in `sweeps/studies/{study['study']}/`). Objective: median evaluation return (mode, tracks × seeds).")
+            f"files in `sweeps/studies/{study['study']}/`). Objective: {OBJECTIVE_WORDS[study.get('objective', 'median')]}.")
 
 
 def grid_lines(study: dict) -> list[str]:
@@ -55,6 +58,8 @@ def bayes_lines(study: dict, figures: Path, folder: Path = STUDIES) -> list[str]
     best = study["best"] or {"params": {}, "value": float("nan"), "number": "—"}
     lines = [_header(study), "", "| hyperparameter | paper's range | ours | best trial |", "|---|---|---|---|"]
     for name, paper in PAPER_BAYES.items():
+        if name not in study["space"] and paper.endswith("(ours)"):
+            continue  # a dimension of ours that this study did not search
         dist = study["space"].get(name, {})
         ours = (f"log-uniform [{_fmt(dist['log_uniform'][0])}, {_fmt(dist['log_uniform'][1])}]" if "log_uniform" in dist
                 else ", ".join(map(_fmt, dist.get("choices", []))))

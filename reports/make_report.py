@@ -399,7 +399,8 @@ def markdown(p, group: str, sections: list[dict]) -> str:
     _pretraining_and_evaluation(cr, lines)
     lines += ["", "![evaluation](carracing/eval_boxplot.png)", "", *centreline_lines(cr["outputs"]), "### Fine-tuning", "",
               "Return of each fine-tuning lap (the sampled actions RTRRL learns from, on the fine-tuning track "
-              f"{p.env.finetune_track}{' + k in lap k' if p.env.new_track_every_lap else ''}):", "", "![laps](carracing/finetune_laps.png)", ""]
+              f"{p.env.finetune_track}{' + 1000·seed' if p.env.track_per_seed else ''}"
+              f"{' + k in lap k' if p.env.new_track_every_lap else ''}):", "", "![laps](carracing/finetune_laps.png)", ""]
     if p.env.eval_every_lap:
         lines += ["The paper's line plot: the mode's median evaluation return over the evaluation tracks and seeds, "
                   "before fine-tuning (lap 0) and after each lap (±std):", "",

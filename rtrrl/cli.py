@@ -91,8 +91,25 @@ def add_params_arguments(parser: argparse.ArgumentParser):
     """--params FILE (the starting point; default: the paper profile) and --set KEY=VALUE."""
     parser.add_argument("--params", dest="params_file", type=Path, default=None,
                         help="params file to start from (default: the paper profile, params.yaml's values in git)")
+    add_set_argument(parser)
+
+
+def add_set_argument(parser: argparse.ArgumentParser):
+    """--set KEY=VALUE (repeatable), into `args.overrides`; `with_overrides` applies them."""
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                         help="set any params key, e.g. --set finetune.actor_lr=1e-5 (a YAML value; repeatable)")
+
+
+def with_overrides(params: Params, overrides: list[str]) -> Params:
+    """`params` with each "KEY=VALUE" of --set applied in turn (the value in YAML); raises ConfigError naming it."""
+    data = params_to_dict(params)
+    for item in overrides:
+        key, sep, text = item.partition("=")
+        if not sep:
+            raise ConfigError(f"--set {item}: expected KEY=VALUE, e.g. finetune.actor_lr=1e-5")
+        data = merge(data, _nested(key.strip(), yaml.safe_load(text)))
+        params = parse_params(data, "--set")
+    return params
 
 
 def _nested(dotted: str, value) -> dict:
@@ -116,12 +133,7 @@ def params_from_args(parser: argparse.ArgumentParser, args, flags: list[Flag], t
                 key = resolve((keys or {}).get(flag.key, flag.key), task)
                 data = merge(data, _nested(key, value))
                 params = parse_params(data, flag.name)
-        for item in args.overrides:
-            key, sep, text = item.partition("=")
-            if not sep:
-                raise ConfigError(f"--set {item}: expected KEY=VALUE, e.g. finetune.actor_lr=1e-5")
-            data = merge(data, _nested(key.strip(), yaml.safe_load(text)))
-            params = parse_params(data, "--set")
+        params = with_overrides(params, args.overrides)
     except ConfigError as err:
         parser.exit(1, f"error: {err}\n")
     return params

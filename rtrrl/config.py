@@ -73,6 +73,7 @@ class EnvConfig:
     eval_tracks: list[int] = field(default_factory=lambda: [10001, 10002, 10003])
     finetune_track: int = 20000  # the track of every fine-tuning lap ...
     new_track_every_lap: bool = False  # ... or of lap 0 only: lap k on track finetune_track + k
+    track_per_seed: bool = False  # seed s fine-tunes on track finetune_track + TRACK_STRIDE·s (else every seed on one)
     renderer: Literal["fast", "stock"] = "fast"  # rtrrl's byte-identical, faster CarRacing, or gymnasium's
     tile_shaping: bool = False  # learners get potential-based shaping of the tile reward (rtrrl.envs.carracing.PotentialShaping)
     centre_shaping: bool = False  # ... and of the centreline penalty: its change, not its level, per step

@@ -213,7 +213,7 @@ def run_finetune(params: Params, task: Task, cell: str | None, seed: int, *, sta
     eval_env = task.make_env(params) if task.evaluates_every_lap(params) and not shifted else None
     try:
         lap_rows = run_laps(
-            env, spec, model, algorithm, out, laps=laps, seed=seed, lap_track=task.finetune_track(params),
+            env, spec, model, algorithm, out, laps=laps, seed=seed, lap_track=task.finetune_track(params, seed),
             summed_info=task.summed_info, record=task.record, summarise_trace=task.summarise_trace,
             step_counter=lambda e: find_wrapper(e, SteeringShift), on_lap=on_lap, progress=progress,
             evaluate_lap=None if eval_env is None else lap_evaluation(params, task, spec, model.encode, seed, eval_env),

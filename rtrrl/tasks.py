@@ -59,7 +59,7 @@ class Task:
     make_env: Callable  # (params, *, shift=(δ_s, N_s) or None, sun=False, log=None, run=None) -> env
     selection: Callable  # (params, tracks, laps) -> (env, seeds): pretraining's closed-loop model selection
     eval_seeds: Callable  # (params, seed) -> the reset seed of each evaluation episode (None: go on)
-    finetune_track: Callable  # params -> (lap -> its reset seed), or None: the first lap from the run's seed, then go on
+    finetune_track: Callable  # (params, seed) -> (lap -> its reset seed), or None: the first lap from the run's seed, then go on
     evaluates_every_lap: Callable  # params -> whether fine-tuning evaluates the mode after every lap
     record: Callable  # (env, info) -> tuple of floats per step
     summed_info: tuple[str, ...]
@@ -120,11 +120,18 @@ def _carracing_episode_row(result: dict) -> dict:
             "mean_centre_distance": info.get("centre_distance", 0.0) / max(result["steps"], 1)}
 
 
-def _carracing_lap_track(env) -> Callable[[int], int]:
-    """Fine-tuning lap k's track: `env.finetune_track`, or `env.finetune_track + k` (`env.new_track_every_lap`)."""
+#: Seed s's fine-tuning tracks start at `env.finetune_track + TRACK_STRIDE·s` with `env.track_per_seed`: even with
+#: `env.new_track_every_lap` two seeds share no track unless a run drives more than TRACK_STRIDE laps.
+TRACK_STRIDE = 1000
+
+
+def _carracing_lap_track(env, seed: int) -> Callable[[int], int]:
+    """Fine-tuning lap k's track for seed `seed`: t₀ = `env.finetune_track` (+ TRACK_STRIDE·seed with
+    `env.track_per_seed`), and t₀ + k with `env.new_track_every_lap`, else t₀ in every lap."""
+    first = env.finetune_track + (TRACK_STRIDE * seed if env.track_per_seed else 0)
     if env.new_track_every_lap:
-        return lambda lap: env.finetune_track + lap
-    return lambda lap: env.finetune_track
+        return lambda lap: first + lap
+    return lambda lap: first
 
 
 def _carracing_totals(rows: list[dict]) -> dict:
@@ -140,7 +147,7 @@ CARRACING = Task(
     make_env=_carracing_env,
     selection=lambda p, tracks, laps: (carracing.make_carracing(renderer=p.env.renderer), list(tracks)),
     eval_seeds=lambda p, seed: list(p.env.eval_tracks),
-    finetune_track=lambda p: _carracing_lap_track(p.env),
+    finetune_track=lambda p, seed: _carracing_lap_track(p.env, seed),
     evaluates_every_lap=lambda p: p.env.eval_every_lap,
     record=carracing.trajectory_point,
     summed_info=("reward_standard", "centre_distance", "steering_shifted"),
@@ -199,7 +206,7 @@ LINETRACKING = Task(
     selection=lambda p, tracks, laps: (line_tracking.make_linetracking(LineTrackingConfig(layout=SELECT_LAYOUT)),
                                        _laps_from_start(0, laps)),
     eval_seeds=lambda p, seed: _laps_from_start(seed, p.linetracking.eval_laps),
-    finetune_track=lambda p: None,
+    finetune_track=lambda p, seed: None,
     evaluates_every_lap=lambda p: False,  # its per-lap plot is of the fine-tuning laps themselves (the paper's)
     record=line_tracking.trajectory_point,
     summed_info=("intervention", "distance", "steering_shifted", "r_distance", "r_heading", "r_steer_rate", "r_speed"),

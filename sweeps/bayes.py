@@ -2,11 +2,13 @@
 
     python sweeps/bayes.py --trials 100                         # paper profile, journal under sweeps/results/
     python sweeps/bayes.py --trials 3 --profile smoke --workers 2
+    python sweeps/bayes.py --trials 100 --profile capped_shaped --anchor --set env.track_per_seed=true --seeds-per-trial 3
     python sweeps/bayes.py --trials 100 --storage postgresql+psycopg2://user@host/rtrrl --study-name bayes-lru
 
 Search space (paper, Bayesian table): actor lr log-uniform [1e-7, 1e-4], critic lr log-uniform [1e-5, 1e-2],
 parameter-change penalty {0, 1e-2, 1e-5}, actor warmup {0, 1000, 3000} steps, and the actor-lr decay
-schedule {constant, linear, cosine, exponential}. A trial is pruned when the returns of the laps in which its
+schedule {constant, linear, cosine, exponential}; with --anchor also ours, the behaviour anchor β_π
+{0, 0.3, 1, 3, 10} (`finetune.anchor`, not in the paper). The objective is sweeps/objective.py's (--objective). A trial is pruned when the returns of the laps in which its
 actor learns are worse than the best trial's same laps (same seed, same lap, same action noise) with a
 one-sided Wilcoxon signed-rank p < 0.1 (`PRUNER`). The median rule pruned on noise here: the laps of trials at
 small actor rates differ by a few points, so half of them fell below the median and were stopped after
@@ -35,9 +37,17 @@ SPACE = {
 }
 
 
-def suggest(trial: optuna.Trial) -> dict:
+#: Ours, beyond the paper's table (--anchor).
+ANCHOR_SPACE = {"anchor": {"choices": [0.0, 0.3, 1.0, 3.0, 10.0]}}
+
+
+def space_of(args) -> dict:
+    return SPACE | (ANCHOR_SPACE if args.anchor else {})
+
+
+def suggest(space: dict, trial: optuna.Trial) -> dict:
     return {name: trial.suggest_float(name, *dist["log_uniform"], log=True) if "log_uniform" in dist
-            else trial.suggest_categorical(name, dist["choices"]) for name, dist in SPACE.items()}
+            else trial.suggest_categorical(name, dist["choices"]) for name, dist in space.items()}
 
 
 #: Paired per-lap test against the best trial (`objective.lap_step` pairs the laps); at least 4 laps before it
@@ -56,7 +66,8 @@ def open_study(args, seed: int | None = None) -> optuna.Study:
 def worker(args, index: int, n_trials: int):
     driver.worker_setup(index)
     study = open_study(args, seed=args.sampler_seed + index)
-    driver.optimize(study, driver.objective_for(args, driver.load(args), suggest), n_trials, catch=(Diverged,))
+    driver.optimize(study, driver.objective_for(args, driver.load(args), functools.partial(suggest, space_of(args))),
+                    n_trials, catch=(Diverged,))
 
 
 def remaining(args, study) -> int:
@@ -67,12 +78,13 @@ def main(argv=None):
     parser = driver.parser(__doc__)
     parser.add_argument("--trials", type=int, default=100, help="finished trials the study should have")
     parser.add_argument("--sampler-seed", type=int, default=0)
+    parser.add_argument("--anchor", action="store_true", help="also search the behaviour anchor β_π (ours)")
     args = parser.parse_args(argv)
     params = driver.load(args)  # validate before starting anything
     driver.check_checkpoints(args, params)
     args.study_name = args.study_name or f"bayes-{args.cell}-{args.profile or 'params'}"
     study = open_study(args)
-    driver.describe(study, "bayes", args, SPACE)
+    driver.describe(study, "bayes", args, space_of(args))
     driver.fail_dead_workers(study)  # a study whose sweep was killed
     print(f"study {args.study_name}: {driver.finished_trials(study)} trials finished, {remaining(args, study)} to "
           f"run with {args.workers} worker(s), {len(driver.trial_seeds(args, params))} seed(s) per trial")

@@ -30,6 +30,7 @@ import yaml
 from optuna.exceptions import ExperimentalWarning, UpdateFinishedTrialError
 from optuna.trial import TrialState
 
+from rtrrl.cli import add_set_argument, with_overrides
 from rtrrl.outputs import CARRACING_OUTPUTS
 
 warnings.filterwarnings("ignore", category=ExperimentalWarning)  # heartbeat and retry are experimental
@@ -50,11 +51,15 @@ def parser(description: str) -> argparse.ArgumentParser:
     p.add_argument("--profile", default=None, help="profile name (experiments/profiles/NAME.yaml) or YAML file "
                    "applied on top of params.yaml")
     p.add_argument("--params", type=Path, default=ROOT / "params.yaml")
+    add_set_argument(p)
     p.add_argument("--study-name", default=None, help="resume a study by its name")
     p.add_argument("--storage", default=None, help="RDB URL or a .journal file; default: sweeps/results/STUDY.journal")
     p.add_argument("--workers", type=int, default=1, help="worker processes on one study")
     p.add_argument("--seeds-per-trial", type=int, default=None, help="default: all seeds of the profile")
     p.add_argument("--cell", default="lru")
+    p.add_argument("--objective", choices=["paired", "median"], default="paired",
+                   help="what a trial maximises over its seeds' evaluation episodes (sweeps/objective.py): the median "
+                        "of after − before per episode, or the median after (the studies published before session 15)")
     p.add_argument("--checkpoints", type=Path, default=CHECKPOINTS,
                    help="pretrained models, as the pipeline's pretrain stage writes them")
     p.add_argument("--best-out", type=Path, default=None, help="YAML of the best parameters (a profile)")
@@ -71,10 +76,11 @@ def profile_path(profile: str | None) -> Path | None:
 
 
 def load(args):
+    """params.yaml (or --params), the profile on top, then --set."""
     from rtrrl.config import ConfigError, load_params
 
     try:
-        return load_params(args.params, profile_path(args.profile))
+        return with_overrides(load_params(args.params, profile_path(args.profile)), args.overrides)
     except ConfigError as err:
         sys.exit(f"error: {err}")
 
@@ -222,9 +228,14 @@ def print_trial(study, trial):
 
 
 def describe(study, kind: str, args, space: dict):
-    """What sweeps/publish.py needs to know of a study, as its user attributes (set when a sweep starts)."""
+    """What sweeps/publish.py needs to know of a study, as its user attributes (set when a sweep starts). A
+    resumed study keeps its objective: one with finished trials and none recorded used "median"."""
+    stored = study.user_attrs.get("objective", "median" if finished_trials(study) else args.objective)
+    if stored != args.objective:
+        sys.exit(f"error: study {study.study_name} maximises the {stored!r} objective; resume it with --objective {stored}")
     for key, value in {"kind": kind, "cell": args.cell, "profile": args.profile, "space": space,
-                       "seeds_per_trial": args.seeds_per_trial}.items():
+                       "seeds_per_trial": args.seeds_per_trial, "objective": args.objective, "overrides": args.overrides,
+                       "checkpoints": str(args.checkpoints)}.items():
         study.set_user_attr(key, value)
 
 
@@ -270,7 +281,7 @@ def objective_for(args, params, suggest):
     def objective(trial):
         values = suggest(trial)
         return run_trial(trial, params, values, cell=args.cell, seeds=seeds, checkpoints=args.checkpoints,
-                         group=group_of(trial.study.study_name))
+                         group=group_of(trial.study.study_name), objective=args.objective)
 
     return objective
 

@@ -1,9 +1,15 @@
 """The sweep objective: fine-tune pretrained CarRacing policies with a trial's hyperparameters, then evaluate.
 
-value = the median evaluation return after fine-tuning over all evaluation episodes (tracks) of the trial's
-`seeds_per_trial` seeds: the statistic the paper reports (5 seeds × 3 tracks), robust to one seed's crash
-(the mean of per-seed medians moved by ≈ 500 when one seed crashed on two tracks). Each episode's return is
-kept, per seed, in the trial's user attribute `eval_returns` and in MLflow. Each lap writes
+value (`OBJECTIVES`), over all evaluation episodes (tracks) of the trial's `seeds_per_trial` seeds:
+- "paired" (the default): the median over episodes of after − before, the same clone on the same track
+  (`rtrrl.comparison.paired_change`). The clones of one cell differ by hundreds on a track, so the median of the
+  returns after mostly says which clone sits in the middle; the paired change says what fine-tuning did to each.
+  The clone's evaluation ("before") is deterministic (the mode): it runs once per study and seed and is kept in
+  the study's user attribute `before.seedS`.
+- "median": the median evaluation return after fine-tuning: the statistic the paper reports (5 seeds × 3
+  tracks), robust to one seed's crash (the mean of per-seed medians moved by ≈ 500 when one seed crashed on two
+  tracks). The studies published before session 15 used it.
+Each episode's return after is kept, per seed, in the trial's user attribute `eval_returns` and in MLflow. Each lap writes
 its MLflow metric at once, so a killed trial's run keeps the laps it finished. Each lap in which the actor
 learns (from `first_learning_lap` on) reports its return as an intermediate value for pruning, at step
 `lap_step(seed, lap)`: the (seed, lap) is an instance with the same clone and the same action noise in every
@@ -24,6 +30,7 @@ from pathlib import Path
 import numpy as np
 import optuna
 
+from rtrrl.comparison import paired_change
 from rtrrl.config import Params, flatten
 from rtrrl.stages import run_evaluate, run_finetune
 from rtrrl.tasks import DEFAULT_TASK, TASKS
@@ -32,6 +39,10 @@ from rtrrl.tracking import child_run
 
 class Diverged(RuntimeError):
     """A fine-tuning run whose numbers are not a result."""
+
+
+#: The objectives a study can maximise (see the module's docstring).
+OBJECTIVES = ("paired", "median")
 
 
 #: The task the sweeps tune (CarRacing).
@@ -71,10 +82,36 @@ def report_lap(trial: optuna.Trial, mlrun, seed: int, lap: dict, first_lap: int 
         raise optuna.TrialPruned()
 
 
+def evaluation_returns(params: Params, cell: str, seed: int, checkpoint: Path) -> list[float]:
+    """The return of each evaluation episode of `checkpoint` (the mode, on `env.eval_tracks`)."""
+    with tempfile.TemporaryDirectory() as folder:
+        evaluation = run_evaluate(params, TASKS[SWEPT_TASK], cell, seed, checkpoint=checkpoint,
+                                  out=Path(folder) / "evaluation.json")
+    return [e["return"] for e in evaluation["episodes"]]
+
+
+def clone_returns(study: optuna.Study, params: Params, cell: str, seed: int, checkpoints: Path) -> list[float]:
+    """The clone's evaluation returns ("before"), evaluated once per study and seed (`before.seedS`)."""
+    key = f"before.seed{seed}"
+    if key not in study.user_attrs:
+        study.set_user_attr(key, evaluation_returns(params, cell, seed, checkpoint_path(checkpoints, cell, seed)))
+    return study.user_attrs[key]
+
+
+def objective_value(objective: str, after: dict[str, list[float]], before: dict[str, list[float]] | None) -> float:
+    """`objective` ("paired" or "median") of the returns after, per seed (and before, per seed, for "paired")."""
+    if objective == "median":
+        return float(np.median([r for rs in after.values() for r in rs]))
+    seeds = sorted(after)
+    return paired_change([r for s in seeds for r in before[s]], [r for s in seeds for r in after[s]])[0]
+
+
 def run_trial(trial: optuna.Trial, params: Params, values: dict, *, cell: str, seeds: list[int], checkpoints: Path,
-              group: str) -> float:
-    p, task = with_finetune(params, values), TASKS[SWEPT_TASK]
+              group: str, objective: str = "paired") -> float:
+    p = with_finetune(params, values)
     p = dataclasses.replace(p, env=dataclasses.replace(p.env, eval_every_lap=False))  # judged once, after its laps
+    before = ({str(seed): clone_returns(trial.study, params, cell, seed, checkpoints) for seed in seeds}
+              if objective == "paired" else None)
     returns: dict[str, list[float]] = {}
     with child_run(f"sweep:{trial.study.study_name}", group, f"trial-{trial.number}", flatten({"finetune": values}),
                    {"cell": cell, "trial": trial.number}) as mlrun:
@@ -82,17 +119,15 @@ def run_trial(trial: optuna.Trial, params: Params, values: dict, *, cell: str, s
             on_lap = functools.partial(report_lap, trial, mlrun, seed, first_lap=first_learning_lap(p))
             with tempfile.TemporaryDirectory() as folder:
                 try:
-                    run_finetune(p, task, cell, seed, checkpoint=checkpoint_path(checkpoints, cell, seed),
+                    run_finetune(p, TASKS[SWEPT_TASK], cell, seed, checkpoint=checkpoint_path(checkpoints, cell, seed),
                                  out=Path(folder), on_lap=on_lap, progress=False)
                 except FloatingPointError as err:  # a non-finite state is never checkpointed
                     raise Diverged(f"trial {trial.number}, seed {seed}: {err}") from err
-                evaluation = run_evaluate(p, task, cell, seed, checkpoint=Path(folder) / "actor.eqx",
-                                          out=Path(folder) / "evaluation.json")
-            returns[str(seed)] = [e["return"] for e in evaluation["episodes"]]
+                returns[str(seed)] = evaluation_returns(p, cell, seed, Path(folder) / "actor.eqx")
             for track, ret in enumerate(returns[str(seed)]):
                 mlrun.log_metrics({f"seed{seed}.eval_return": ret}, step=track)
             trial.set_user_attr("eval_returns", returns)
-        value = float(np.median([r for rs in returns.values() for r in rs]))
+        value = objective_value(objective, returns, before)
         if not math.isfinite(value):
             raise Diverged(f"trial {trial.number}: objective {value}")
         mlrun.log_metrics({"objective": value})

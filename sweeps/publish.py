@@ -3,7 +3,8 @@
     python sweeps/publish.py --study-name bayes-lrcssm-capped_shaped      # also what every sweep does at its end
 
 summary.json holds what the report's hyperparameter tables need: the study's kind (grid or bayes), cell,
-profile, its trials (number, state, params, value, the seeds' evaluation returns, start and end), the wall
+profile, --set overrides, objective (sweeps/objective.py), checkpoints, the clones' evaluation returns per seed ("before", paired
+objective only), its trials (number, state, params, value, the seeds' evaluation returns, start and end), the wall
 time from the first trial's start to the last one's end, the best trial, and Optuna's parameter importances
 (fANOVA, over the completed trials). best.yaml is the best trial's parameters as a profile
 (`python experiments/profile.py sweeps/studies/STUDY/best.yaml`); importance.png is Optuna's importance plot;
@@ -46,7 +47,11 @@ def summary(study, kind: str, cell: str, profile: str | None, space: dict) -> di
     best = max(complete, key=lambda t: t.value) if complete else None
     wall = (max(t.datetime_complete for t in done) - min(t.datetime_start for t in done)).total_seconds() if done else 0.0
     states = {s.name: sum(t.state == s for t in trials) for s in TrialState if any(t.state == s for t in trials)}
+    meta = study.user_attrs
     return {"study": study.study_name, "kind": kind, "cell": cell, "profile": profile, "space": space,
+            "overrides": meta.get("overrides", []), "objective": meta.get("objective", "median"),
+            "checkpoints": meta.get("checkpoints"),
+            "before": {key.removeprefix("before."): value for key, value in meta.items() if key.startswith("before.")},
             "states": states, "wall_seconds": wall, "best": None if best is None else trial_row(best),
             "importances": importances(study) if len(complete) >= 2 else {}, "trials": [trial_row(t) for t in trials]}
 

@@ -357,7 +357,8 @@ def test_with_tile_shaping_the_learner_gets_the_shaped_reward_and_the_lap_log_th
 
 def test_new_track_every_lap_drives_lap_k_on_track_seed_plus_k_also_after_a_resume(tmp_path):
     """params env.new_track_every_lap: lap k starts where track finetune_track + k starts; without it every lap
-    starts on finetune_track (read off each lap's first trajectory point, the car's position)."""
+    starts on finetune_track (read off each lap's first trajectory point, the car's position). With
+    env.track_per_seed, seed s drives track finetune_track + 1000·s (+ k)."""
     from rtrrl.model import ModelSpec
     from rtrrl.policy import action_scale
 
@@ -369,6 +370,8 @@ def test_new_track_every_lap_drives_lap_k_on_track_seed_plus_k_also_after_a_resu
     finetune_cmd.main(common + ["--out", str(tmp_path / "new"), "--laps", "2", "--new-track-every-lap"])
     finetune_cmd.main(common + ["--out", str(tmp_path / "new"), "--laps", "3", "--new-track-every-lap"])  # resumes
     finetune_cmd.main(common + ["--out", str(tmp_path / "same"), "--laps", "2"])
+    finetune_cmd.main(common + ["--out", str(tmp_path / "per_seed"), "--laps", "2", "--seed", "2", "--track-per-seed",
+                                "--new-track-every-lap"])
 
     def start(track: int) -> np.ndarray:
         env = make_carracing(max_episode_steps=3)
@@ -379,7 +382,9 @@ def test_new_track_every_lap_drives_lap_k_on_track_seed_plus_k_also_after_a_resu
         return point
 
     first_points = lambda run: [np.load(tmp_path / run / "laps.npz")[f"lap_{k:03d}"][0, :2] for k in range(3 if run == "new" else 2)]
-    new, same = first_points("new"), first_points("same")
+    new, same, per_seed = first_points("new"), first_points("same"), first_points("per_seed")
+    for k, point in enumerate(per_seed):
+        np.testing.assert_allclose(point, start(22010 + k), atol=0.5)
     for k, point in enumerate(new):
         np.testing.assert_allclose(point, start(20010 + k), atol=0.5)  # one step of a different action
     assert np.linalg.norm(new[1] - new[0]) > 1.0 and np.linalg.norm(new[2] - new[1]) > 1.0  # different tracks

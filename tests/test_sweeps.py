@@ -42,10 +42,10 @@ def sweep_env(tmp_path):
     return {**os.environ, "MLFLOW_TRACKING_URI": f"sqlite:///{tmp_path / 'mlflow.db'}", "DVC_NO_ANALYTICS": "1"}
 
 
-def run_bayes(tmp_path, checkpoints, storage, name, trials=3, workers=2):
+def run_bayes(tmp_path, checkpoints, storage, name, trials=3, workers=2, extra=()):
     cmd = [sys.executable, str(ROOT / "sweeps/bayes.py"), "--trials", str(trials), "--profile", "smoke",
            "--workers", str(workers), "--checkpoints", str(checkpoints), "--storage", storage, "--study-name", name,
-           "--best-out", str(tmp_path / f"{name}_best.yaml"), "--publish-dir", str(tmp_path / "studies")]
+           "--best-out", str(tmp_path / f"{name}_best.yaml"), "--publish-dir", str(tmp_path / "studies"), *extra]
     result = subprocess.run(cmd, env=sweep_env(tmp_path), capture_output=True, text=True, timeout=900)
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
     return result.stdout
@@ -62,12 +62,20 @@ def assert_complete_study(storage, name, trials):
 @pytest.mark.slow
 def test_bayes_sweep_with_two_workers_on_one_journal(tmp_path, checkpoints):
     journal = tmp_path / "bayes.journal"
-    out = run_bayes(tmp_path, checkpoints, str(journal), "journal-test")
+    out = run_bayes(tmp_path, checkpoints, str(journal), "journal-test", extra=["--anchor"])
     assert out.count("COMPLETE") == 3
     study = assert_complete_study(optuna.storages.JournalStorage(JournalFileBackend(str(journal))), "journal-test", 3)
-    for trial in study.trials:  # the value is the median over every evaluation episode of every seed
-        episodes = [r for rs in trial.user_attrs["eval_returns"].values() for r in rs]
-        assert trial.value == pytest.approx(float(np.median(episodes))) and len(episodes) >= 1
+    before = study.user_attrs["before.seed0"]  # the clone's evaluation, once per study
+    assert len(before) >= 1 and study.user_attrs["objective"] == "paired"
+    import evaluate as evaluate_cmd  # the clone's own evaluation, as a user would run it
+
+    evaluate_cmd.main(["--checkpoint", str(checkpoints / "lru_0.eqx"), "--tracks", "10001", "--lap-steps", "40",
+                       "--out", str(tmp_path / "clone.json")])  # the smoke profile's evaluation
+    assert before == [e["return"] for e in json.loads((tmp_path / "clone.json").read_text())["episodes"]]
+    for trial in study.trials:  # the value is the median over every evaluation episode of after − before
+        after = trial.user_attrs["eval_returns"]["0"]
+        assert trial.value == pytest.approx(float(np.median(np.subtract(after, before)))) and len(after) == len(before)
+        assert trial.params["anchor"] in (0.0, 0.3, 1.0, 3.0, 10.0)
 
     from rtrrl.config import load_params
 
@@ -77,6 +85,7 @@ def test_bayes_sweep_with_two_workers_on_one_journal(tmp_path, checkpoints):
     summary = json.loads((published / "summary.json").read_text())
     assert summary["kind"] == "bayes" and summary["states"] == {"COMPLETE": 3} and summary["wall_seconds"] > 0
     assert summary["space"]["actor_lr"] == {"log_uniform": [1e-7, 1e-4]} and len(summary["trials"]) == 3
+    assert summary["objective"] == "paired" and summary["before"] == {"seed0": before} and "anchor" in summary["space"]
     assert summary["best"]["value"] == max(t.value for t in study.trials)
     assert load_params(ROOT / "params.yaml", published / "best.yaml").finetune.actor_lr == summary["best"]["params"]["actor_lr"]
     copied = optuna.load_study(study_name="journal-test", storage=optuna.storages.JournalStorage(
@@ -149,6 +158,22 @@ def test_a_diverging_trial_fails_and_the_study_goes_on(tmp_path, checkpoints):
     trials = optuna.load_study(study_name="diverge", storage=storage).trials
     assert [t.state for t in trials] == [optuna.trial.TrialState.FAIL, optuna.trial.TrialState.COMPLETE], out
     assert trials[0].params["actor_lr"] == 1e30 and trials[1].value is not None
+
+
+def test_a_resumed_study_keeps_its_objective(tmp_path):
+    """A study that has run trials without a recorded objective used the median; resuming it as paired stops."""
+    import driver
+
+    args = argparse.Namespace(cell="lru", profile=None, seeds_per_trial=1, objective="paired", checkpoints=tmp_path,
+                              overrides=[])
+    study = optuna.create_study(direction="maximize")
+    driver.describe(study, "bayes", args, {})  # a fresh study takes the objective it is given
+    assert study.user_attrs["objective"] == "paired"
+    old = optuna.create_study(direction="maximize")
+    old.optimize(lambda trial: trial.suggest_float("x", 0, 1), n_trials=1)
+    with pytest.raises(SystemExit, match="--objective median"):
+        driver.describe(old, "bayes", args, {})
+    driver.describe(old, "bayes", argparse.Namespace(**{**vars(args), "objective": "median"}), {})
 
 
 def test_missing_checkpoints_stop_the_sweep_before_any_worker_starts(tmp_path):

@@ -14,7 +14,10 @@ fine-tuned actor with it. A run that diverges (`RunDiverged`) is recorded as suc
 after, and the table counts it. Each run's result is OUT/runs/CELL_SEED.json, so a killed study resumes where it
 stopped (under the same recipe, stored in OUT/settings.json: anything else is refused). OUT/finetune_study.md
 and .json hold the table: per cell, median [IQR] over seeds × tracks before and after, the change of the
-median, how many seeds' medians rose, and the paper's mean ± std after fine-tuning; for --shift, per cell the
+median, the paired change (median over episodes of after − before) and how many episodes rose, how many seeds'
+medians rose, and the paper's mean ± std after fine-tuning; then the medians rescored at other penalty scales,
+and per run the laps before the actor learns (the clone's samples on its fine-tuning track) beside its paired
+change, with Spearman's ρ over the runs; for --shift, per cell the
 median over seeds of the last un-shifted lap, the first and the best fully shifted lap, how many seeds recovered
 (best ≥ 90 % of the last un-shifted lap) and the evaluations, beside the paper's.
 """
@@ -130,6 +133,33 @@ def rescored_lines(runs: list[dict], cells: list[str], k: float) -> tuple[dict, 
     return summary, lines
 
 
+def behaviour_lines(runs: list[dict], params: Params) -> tuple[dict, list[str]]:
+    """Does fine-tuning help where the clone's own samples drive? Per run: its fine-tuning track, the mean return
+    and off-road fraction of the laps before the actor learns (`first_learning_lap`; lap 0 without a delay),
+    and the paired change of its evaluation; Spearman's ρ over the runs between the first and the last."""
+    from scipy.stats import spearmanr
+
+    from rtrrl.stages import first_learning_lap
+
+    done = [r for r in runs if "after" in r and r.get("laps")]
+    held = max(first_learning_lap(params), 1)
+    rows = [{"cell": r["cell"], "seed": r["seed"], "track": TASKS[DEFAULT_TASK].finetune_track(params, r["seed"])(0),
+             "held_lap_return": float(np.mean([lap["return"] for lap in r["laps"][:held]])),
+             "held_off_road": float(np.mean([lap["off_road_fraction"] for lap in r["laps"][:held]])),
+             "delta_paired": paired_change([e["return"] for e in r["before"]], [e["return"] for e in r["after"]])[0]}
+            for r in done]
+    if len(rows) < 3:
+        return {"runs": rows}, []
+    rho, p = spearmanr([r["held_lap_return"] for r in rows], [r["delta_paired"] for r in rows])
+    lines = ["", f"Where the clone's samples drive (laps 0–{held - 1}, before the actor learns, on the fine-tuning track) "
+             f"and what fine-tuning did (paired Δ over the evaluation tracks); Spearman ρ = {rho:.2f} (p = {p:.3f}, "
+             f"{len(rows)} runs):", "", "| cell | seed | track | laps before learning: return | off road | paired Δ |",
+             "|---|---|---|---|---|---|"]
+    lines += [f"| {r['cell']} | {r['seed']} | {r['track']} | {r['held_lap_return']:.1f} | {r['held_off_road']:.2f} | "
+              f"{r['delta_paired']:+.1f} |" for r in rows]
+    return {"spearman_rho": float(rho), "spearman_p": float(p), "runs": rows}, lines
+
+
 def summarise_shift(runs: list[dict], cells: list[str]) -> tuple[dict, str]:
     """Per cell: the medians over seeds of `shift_milestones` (lap returns of the sampled policy), how many seeds
     recovered, and the evaluations (median over seeds × tracks) beside the paper's; JSON and Markdown."""
@@ -217,6 +247,9 @@ def main(argv=None):
         rescored, lines = rescored_lines(runs, args.cells, k)
         for cell, medians in rescored.items():
             summary[cell]["median_at_k"] = medians
+        table = "\n".join([table, *lines])
+    if not args.shift and args.algo == "rtrrl":
+        summary["behaviour"], lines = behaviour_lines(runs, args.params)
         table = "\n".join([table, *lines])
     wall = time.perf_counter() - started
     (args.out / "finetune_study.json").write_text(json.dumps({**summary, "wall_seconds_this_invocation": wall}, indent=1))

@@ -174,6 +174,11 @@ def run_evaluate(params: Params, task: Task, cell: str | None, seed: int, *, mod
 
 
 # -- finetune, shift, shift_sun, ppo -----------------------------------------------------------------------
+def first_learning_lap(params: Params) -> int:
+    """The first fine-tuning lap in which the actor's rate is not 0 (`finetune.delay_steps` holds it at 0)."""
+    return -(-params.finetune.delay_steps // params.env.lap_steps)
+
+
 def log_path(out: Path) -> Path:
     """OUT/log.mcap for a new run, OUT/log.from-lap-NNN.mcap when resuming after NNN finished laps."""
     done = len(LapCheckpoints(out).load()[0])

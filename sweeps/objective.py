@@ -32,7 +32,7 @@ import optuna
 
 from rtrrl.comparison import paired_change
 from rtrrl.config import Params, flatten
-from rtrrl.stages import run_evaluate, run_finetune
+from rtrrl.stages import first_learning_lap, run_evaluate, run_finetune
 from rtrrl.tasks import DEFAULT_TASK, TASKS
 from rtrrl.tracking import child_run
 
@@ -56,11 +56,6 @@ def checkpoint_path(folder: Path, cell: str, seed: int) -> Path:
 
 def with_finetune(params: Params, values: dict) -> Params:
     return dataclasses.replace(params, finetune=dataclasses.replace(params.finetune, **values))
-
-
-def first_learning_lap(params: Params) -> int:
-    """The first lap in which the actor's rate is not 0 (`finetune.delay_steps` holds it at 0)."""
-    return -(-params.finetune.delay_steps // params.env.lap_steps)
 
 
 def lap_step(seed: int, lap: int) -> int:

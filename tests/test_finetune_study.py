@@ -117,6 +117,26 @@ def test_the_paired_change_compares_each_episode_with_the_same_clone_on_the_same
     assert "| -10.0 (2 of 4) | 1 of 2 |" in table
 
 
+def test_the_laps_before_the_actor_learns_are_ranked_against_the_paired_change_per_run():
+    """Four runs whose held laps (laps 0–1: delay 2000 steps of 1000) rank as their paired changes do give ρ = 1;
+    the held laps are the laps before the actor learns, not the later ones; track_per_seed names each seed's track;
+    a diverged run has no row."""
+    from rtrrl.config import Params
+
+    params = Params()
+    params = dataclasses.replace(params, finetune=dataclasses.replace(params.finetune, delay_steps=2000),
+                                 env=dataclasses.replace(params.env, track_per_seed=True))
+    lap = lambda ret, off=0.0: {"return": ret, "off_road_fraction": off}
+    runs = [{"cell": "lru", "seed": s, "before": [{"return": 0.0}], "after": [{"return": 10.0 * s}],
+             "laps": [lap(100.0 * s, 0.5), lap(100.0 * s + 50), lap(-1000.0 * s)]} for s in range(4)]
+    runs.append({"cell": "lru", "seed": 4, "before": [{"return": 0.0}], "diverged": "lap 0 diverged (…)"})
+    summary, lines = finetune_study.behaviour_lines(runs, params)
+    assert summary["spearman_rho"] == pytest.approx(1.0) and len(summary["runs"]) == 4
+    assert summary["runs"][3] == {"cell": "lru", "seed": 3, "track": 23000, "held_lap_return": 325.0,
+                                  "held_off_road": 0.25, "delta_paired": 30.0}
+    assert lines[-1] == "| lru | 3 | 23000 | 325.0 | 0.25 | +30.0 |" and "laps 0–1" in lines[1]
+
+
 def test_before_and_after_are_rescored_at_other_penalty_scales_without_the_diverged_runs():
     """r(k') = r_standard − (k'/k)·(r_standard − r(k)) for the study's episodes; here k = 0.02, so k' = 0.1 is 5×
     the penalty."""

@@ -362,7 +362,8 @@ def test_pruning_sees_only_the_laps_in_which_the_actor_learns():
     """Laps held by `finetune.delay_steps` are the clone's in every trial: they go to MLflow, not to the pruner."""
     import dataclasses
 
-    from objective import first_learning_lap, report_lap
+    from objective import report_lap
+    from rtrrl.stages import first_learning_lap
 
     from rtrrl.config import load_params
 

@@ -52,6 +52,7 @@ finetune:         # the paper's RTRRL table
   critic_init: fresh  # the critic's cell: fresh (random, the paper's) or actor (a copy of the pretrained actor's cell)
   clip_norm: null
   feedback: random    # CT-RNN (RFLO) output error: random (feedback alignment) or readout (its Wᵀ)
+  ctrnn_rule: null    # the CT-RNN's online rule while fine-tuning: rflo, rtrl (exact, O(H^2 Z)); null: the checkpoint's (model.ctrnn_rule)
   natural_score: false  # actor score scaled by sigma^2 per action dimension (natural gradient for mu)
   learn_actions: null    # RTRRL's actor learns only these action dimensions (e.g. [steer]); null: all
   actor_bound: null     # kappa: overshooting-bounded SGD steps alpha/max(alpha*kappa*max(|delta|,1)*|e|_1, 1) (stream AC); null: off

@@ -53,6 +53,8 @@ FINETUNE_FLAGS = [
     Flag("--clip-norm", "finetune.clip_norm", "global-norm clip of the ascent direction"),
     Flag("--feedback", "finetune.feedback", "CT-RNN (RFLO): the output error through a fixed random B (feedback "
          "alignment) or the readout's Wᵀ"),
+    Flag("--ctrnn-rule", "finetune.ctrnn_rule", "the CT-RNN's online rule while fine-tuning: rflo or rtrl (exact, "
+         "O(H²·Z) memory); unset: the checkpoint's"),
     Flag("--natural-score", "finetune.natural_score", "scale the actor's score ∂log π/∂(μ, s) by σ² per action "
          "dimension (the Gaussian's natural gradient for μ); the actor lr then needs to be larger"),
     Flag("--learn-actions", "finetune.learn_actions", "the action dimensions RTRRL's actor learns (e.g. steer); the "

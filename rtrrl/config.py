@@ -104,6 +104,7 @@ class FinetuneConfig:
     critic_init: Literal["fresh", "actor"] = _RTRRL.critic_init  # the critic's cell: random, or the pretrained actor's
     clip_norm: float | None = _RTRRL.clip_norm
     feedback: Literal["random", "readout"] = _RTRRL.feedback  # how CT-RNN (RFLO) receives the output error
+    ctrnn_rule: Literal["rflo", "rtrl"] | None = None  # the CT-RNN's online rule while fine-tuning; null: the checkpoint's (model.ctrnn_rule)
     natural_score: bool = _RTRRL.natural_score  # the actor's score ∂log π/∂z scaled by σ² (the Gaussian's natural gradient)
     learn_actions: list[str] | None = None  # the action dimensions RTRRL's actor learns (e.g. [steer]); null: all
     actor_bound: float | None = _RTRRL.actor_bound  # κ: overshooting-bounded SGD steps α/max(α·κ·max(|δ|,1)·‖e‖₁, 1); None: off

@@ -21,7 +21,7 @@ from rtrrl.checkpoint import load_model, save_model
 from rtrrl.config import ModelConfig, Params, params_to_dict
 from rtrrl.envs.carracing import SELECT_SEEDS
 from rtrrl.envs.wrappers import SteeringShift
-from rtrrl.model import ModelSpec
+from rtrrl.model import ModelSpec, with_cell_options
 from rtrrl.tasks import Task
 from rtrrl.train.bc import BCConfig, DemosTooShort, train_bc
 from rtrrl.train.closed_loop import closed_loop_score, evaluate
@@ -207,6 +207,8 @@ def run_finetune(params: Params, task: Task, cell: str | None, seed: int, *, sta
     checkpoint = Path(checkpoint or task.outputs.checkpoint(cell, seed))
     out = Path(out or task.outputs.run(stage, cell, seed))
     spec, model, _ = load_model(checkpoint, expect=None if cell is None else {"cell": cell})
+    if spec.cell == "ctrnn" and params.finetune.ctrnn_rule is not None:
+        spec, model = with_cell_options(spec, model, rule=params.finetune.ctrnn_rule)
     shifted = stage in SHIFTED
     laps = task.setting(params, "shift_laps" if shifted else "laps")
     shift = (task.setting(params, "shift_delta"), task.setting(params, "shift_after")) if shifted else None

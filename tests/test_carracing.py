@@ -392,6 +392,27 @@ def test_new_track_every_lap_drives_lap_k_on_track_seed_plus_k_also_after_a_resu
         np.testing.assert_allclose(point, start(20010), atol=0.5)
 
 
+def test_a_ctrnn_clone_fine_tunes_with_the_rule_that_finetune_ctrnn_rule_names(tmp_path):
+    """BPTT pretraining does not use the CT-RNN's online rule, so `finetune.ctrnn_rule` swaps it at fine-tuning: the
+    weights carry over unchanged, the run learns with exact RTRL, and the fine-tuned actor is saved with it."""
+    from rtrrl.model import ModelSpec, with_cell_options
+    from rtrrl.policy import action_scale
+
+    task = TASKS["carracing"]
+    spec = ModelSpec("ctrnn", 4, action_scale(task.action_low, task.action_high), (96, 96, 3),
+                     cell_options={"rule": "rflo"})
+    model = spec.build(jax.random.PRNGKey(0))
+    exact_spec, exact = with_cell_options(spec, model, rule="rtrl")
+    assert exact_spec.cell_options == {"rule": "rtrl"} and exact.actor.cell.exact and not model.actor.cell.exact
+    assert all(np.array_equal(a, b) for a, b in zip(jax.tree.leaves(model), jax.tree.leaves(exact), strict=True))
+    save_model(tmp_path / "m.eqx", spec, model)
+    finetune_cmd.main(["--checkpoint", str(tmp_path / "m.eqx"), "--lap-steps", "3", "--laps", "1", "--no-eval-every-lap",
+                       "--all-cores", "--ctrnn-rule", "rtrl", "--actor-lr", "1e-3", "--out", str(tmp_path / "run")])
+    tuned_spec, tuned, _ = load_model(tmp_path / "run" / "actor.eqx")
+    assert tuned_spec.cell_options == {"rule": "rtrl"} and tuned.actor.cell.exact
+    assert not np.array_equal(tuned.actor.cell.W, model.actor.cell.W)  # it learned
+
+
 @pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2 if hasattr(os, "sched_getaffinity") else True,
                     reason="needs two cores to compare against one")
 def test_behaviour_cloning_gives_the_same_model_on_one_core_and_on_two(tmp_path):

@@ -47,6 +47,8 @@ RETRY = optuna.storages.RetryHeartbeatStaleTrialCallback(max_retry=MAX_RETRY)
 
 
 def parser(description: str) -> argparse.ArgumentParser:
+    from objective import OBJECTIVES
+
     p = argparse.ArgumentParser(description=description, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--profile", default=None, help="profile name (experiments/profiles/NAME.yaml) or YAML file "
                    "applied on top of params.yaml")
@@ -57,7 +59,7 @@ def parser(description: str) -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=1, help="worker processes on one study")
     p.add_argument("--seeds-per-trial", type=int, default=None, help="default: all seeds of the profile")
     p.add_argument("--cell", default="lru")
-    p.add_argument("--objective", choices=["paired", "median"], default="paired",
+    p.add_argument("--objective", choices=OBJECTIVES, default="paired",
                    help="what a trial maximises over its seeds' evaluation episodes (sweeps/objective.py): the median "
                         "of after − before per episode, or the median after (the studies published before session 15)")
     p.add_argument("--checkpoints", type=Path, default=CHECKPOINTS,

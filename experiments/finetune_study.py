@@ -68,7 +68,7 @@ def run_one(cell: str, seed: int, args: argparse.Namespace) -> dict:
         stage = "shift" if args.shift else "ppo" if args.algo == "ppo" else "finetune"
         try:
             result = run_finetune(params, task, cell, seed, stage=stage, checkpoint=checkpoint,
-                                  out=Path(folder) / "run", progress=False)
+                                  out=Path(folder) / "run", progress=False, noise_seed=seed + args.noise_seed_offset)
         except RunDiverged as err:  # a result of the recipe: recorded, not evaluated, not retried
             return save_run(args.out, {**row, "diverged": str(err), "seconds": time.perf_counter() - started})
         row["after"] = evaluation("after", Path(folder) / "run" / "actor.eqx", shifted)
@@ -197,6 +197,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--shift", action="store_true",
                         help="the shift experiment: RTRRL for shift.laps laps, the steering offset shift.delta from "
                              "total step shift.after_steps on; the clone evaluated with and without it, the result with it")
+    parser.add_argument("--noise-seed-offset", type=int, default=0,
+                        help="the action noise and critic initialisation of clone seed s from seed s + N (same clone, "
+                             "same track): with N > 0 a replicate of the same recipe, to measure the noise floor")
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--jobs", type=int, default=2, help="(cell, seed) runs side by side, one core each")
     parser.add_argument("--eval-every-lap", action="store_true",
@@ -230,7 +233,9 @@ def parse_args(argv=None) -> argparse.Namespace:
 def main(argv=None):
     args = parse_args(argv)
     started = time.perf_counter()
-    recipe = {"algo": args.algo, **({"shift": True} if args.shift else {}), "params": params_to_dict(args.params)}
+    recipe = {"algo": args.algo, **({"shift": True} if args.shift else {}),
+              **({"noise_seed_offset": args.noise_seed_offset} if args.noise_seed_offset else {}),
+              "params": params_to_dict(args.params)}
     check_resumable(args.out, recipe, defaults={"params": params_to_dict(Params())})  # older studies lack new keys
     missing = todo(args.out, args.cells, args.seeds)
     with pinned_pool(args.jobs) as pool:

@@ -198,12 +198,14 @@ def lap_evaluation(params: Params, task: Task, spec: ModelSpec, encode, seed: in
 
 def run_finetune(params: Params, task: Task, cell: str | None, seed: int, *, stage: str = "finetune",
                  checkpoint: Path | None = None, out: Path | None = None, summary: Path | None = None,
-                 on_lap: Callable[[dict], None] | None = None, progress: bool = True) -> dict:
+                 on_lap: Callable[[dict], None] | None = None, progress: bool = True,
+                 noise_seed: int | None = None) -> dict:
     """Fine-tune the pretrained (cell, seed) (or `checkpoint`) lap by lap into the run folder `out` (resumable):
     RTRRL, with the steering shift at the `SHIFTED` stages, or the PPO baseline at stage "ppo". Where the task
     evaluates every lap (CarRacing's `env.eval_every_lap`), the un-shifted stages add the mode's evaluation
     after each lap to its summary (`lap_evaluation`). Writes the lap summaries to `summary` too; returns
-    {"laps", "final_return"}."""
+    {"laps", "final_return"}. `noise_seed` (default `seed`) seeds the critic's initialisation and the action
+    noise; the fine-tuning track stays `seed`'s, so two noise seeds are replicates of one recipe on one clone."""
     checkpoint = Path(checkpoint or task.outputs.checkpoint(cell, seed))
     out = Path(out or task.outputs.run(stage, cell, seed))
     spec, model, _ = load_model(checkpoint, expect=None if cell is None else {"cell": cell})
@@ -220,7 +222,8 @@ def run_finetune(params: Params, task: Task, cell: str | None, seed: int, *, sta
     eval_env = task.make_env(params) if task.evaluates_every_lap(params) and not shifted else None
     try:
         lap_rows = run_laps(
-            env, spec, model, algorithm, out, laps=laps, seed=seed, lap_track=task.finetune_track(params, seed),
+            env, spec, model, algorithm, out, laps=laps, seed=seed if noise_seed is None else noise_seed,
+            lap_track=task.finetune_track(params, seed),
             summed_info=task.summed_info, record=task.record, summarise_trace=task.summarise_trace,
             step_counter=lambda e: find_wrapper(e, SteeringShift), on_lap=on_lap, progress=progress,
             evaluate_lap=None if eval_env is None else lap_evaluation(params, task, spec, model.encode, seed, eval_env),

@@ -43,6 +43,13 @@ def test_the_study_fine_tunes_every_clone_writes_its_table_resumes_and_refuses_a
     assert settings["params"]["finetune"]["sigma_max"] == 0.1 and settings["params"]["env"]["eval_every_lap"] is False
     with pytest.raises(SystemExit, match="other settings"):
         finetune_study.main([*argv, "--seeds", "0", "--set", "finetune.actor_lr=1e-3"])
+    with pytest.raises(SystemExit, match="other settings"):
+        finetune_study.main([*argv, "--seeds", "0", "--noise-seed-offset", "7"])
+    replicate = [*argv[:5], str(tmp_path / "replicate"), *argv[6:], "--seeds", "0", "--noise-seed-offset", "7"]
+    finetune_study.main(replicate)  # the same clone on the same track, other action noise
+    again = json.loads((tmp_path / "replicate" / "runs" / "lru_0.json").read_text())
+    assert again["before"] == first["before"] and again["laps"][0]["return"] != first["laps"][0]["return"]
+    assert json.loads((tmp_path / "replicate" / "settings.json").read_text())["noise_seed_offset"] == 7
     with pytest.raises(SystemExit):
         finetune_study.main([*argv[:2], "--checkpoints", str(tmp_path / "nowhere"), *argv[4:], "--seeds", "0"])
     assert "missing lru_0.eqx" in capsys.readouterr().err

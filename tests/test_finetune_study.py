@@ -173,3 +173,22 @@ def test_a_study_made_before_a_setting_existed_resumes_at_that_settings_default(
     anchored["finetune"]["anchor"] = 1.0
     with pytest.raises(SystemExit, match="params: "):
         check_resumable(tmp_path, {"algo": "rtrrl", "params": anchored}, defaults)
+
+
+def test_two_studies_are_compared_episode_by_episode_on_the_same_clones():
+    """B ends higher than A on one of the three episodes, the changes (A: +10, −50, +100; B: +20, −80, −50) agree
+    in sign on two, the gaps are 10, 30 and 150; a study whose clone evaluated differently is refused."""
+    import compare_studies
+
+    ep = lambda ret: {"return": ret}
+    a = [{"cell": "lru", "seed": 0, "before": [ep(0.0), ep(100.0), ep(200.0)], "after": [ep(10.0), ep(50.0), ep(300.0)]},
+         {"cell": "lru", "seed": 1, "before": [ep(0.0)], "diverged": "lap 0 diverged (…)"}]
+    b = [{"cell": "lru", "seed": 0, "before": [ep(0.0), ep(100.0), ep(200.0)], "after": [ep(20.0), ep(20.0), ep(150.0)]},
+         {"cell": "lru", "seed": 1, "before": [ep(0.0)], "after": [ep(5.0)]}]
+    summary, lines = compare_studies.compare(a, b)
+    assert summary["lru"] == {"episodes": 3, "a_paired": 10.0, "a_rose": 2, "b_paired": -50.0, "b_rose": 1,
+                              "median_abs_gap": 30.0, "b_higher": 1, "same_sign": 2}
+    assert lines[-1] == "| lru | 3 | +10.0 (2 of 3) | -50.0 (1 of 3) | 30.0 | 1 of 3 | 2 of 3 |"
+    other = [{**b[0], "before": [ep(1.0), ep(100.0), ep(200.0)]}]
+    with pytest.raises(SystemExit, match="not the same clones"):
+        compare_studies.compare(a, other)

@@ -18,7 +18,7 @@ import json
 from pathlib import Path
 
 import numpy as np
-from study_folder import load_runs
+from study_folder import run_file
 
 from rtrrl.comparison import paired_change
 
@@ -62,6 +62,14 @@ def compare(a: list[dict], b: list[dict], cells=CELLS) -> tuple[dict, list[str]]
     return summary, lines
 
 
+def finished(folder: Path, seeds: list[int]) -> list[tuple[str, int]]:
+    """The (cell, seed) runs that `folder` holds (a study may have run only some cells)."""
+    found = [(c, s) for c in CELLS for s in seeds if run_file(folder, c, s).exists()]
+    if not found:
+        raise SystemExit(f"{folder}: no fine-tuning runs (runs/CELL_SEED.json) of seeds {seeds}")
+    return found
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("a", type=Path, help="a finetune_study.py folder")
@@ -69,7 +77,8 @@ def main(argv=None):
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
     parser.add_argument("--out", type=Path, help="also write the comparison as JSON here")
     args = parser.parse_args(argv)
-    runs = [load_runs(folder, list(CELLS), args.seeds) for folder in (args.a, args.b)]
+    runs = [[json.loads(run_file(folder, c, s).read_text()) for c, s in finished(folder, args.seeds)]
+            for folder in (args.a, args.b)]
     summary, lines = compare(*runs)
     print(f"A: {args.a}\nB: {args.b}\n")
     print("\n".join(lines))

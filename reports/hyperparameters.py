@@ -33,6 +33,7 @@ def _fmt(value) -> str:
 def _header(study: dict) -> str:
     states = ", ".join(f"{n} {s.lower()}" for s, n in study["states"].items())
     overrides = "".join(f" `--set {item}`" for item in study.get("overrides", []))
+    overrides += f", clones `{study['checkpoints']}`" if study.get("checkpoints") else ""
     return (f"Study `{study['study']}` ({study['cell']}, profile `{study['profile'] or 'params.yaml'}`{overrides}; {states}; "
             f"{study['wall_seconds'] / 3600:.1f} h from the first trial's start to the last one's end; "
             f"files in `sweeps/studies/{study['study']}/`). Objective: {OBJECTIVE_WORDS[study.get('objective', 'median')]}.")

@@ -18,7 +18,7 @@ import json
 from pathlib import Path
 
 import numpy as np
-from study_folder import run_file
+from study_folder import load_runs
 
 from rtrrl.comparison import paired_change
 
@@ -62,12 +62,11 @@ def compare(a: list[dict], b: list[dict], cells=CELLS) -> tuple[dict, list[str]]
     return summary, lines
 
 
-def finished(folder: Path, seeds: list[int]) -> list[tuple[str, int]]:
-    """The (cell, seed) runs that `folder` holds (a study may have run only some cells)."""
-    found = [(c, s) for c in CELLS for s in seeds if run_file(folder, c, s).exists()]
-    if not found:
+def finished_runs(folder: Path, seeds: list[int]) -> list[dict]:
+    """The runs that `folder` holds (a study may have run only some cells)."""
+    if not (runs := load_runs(folder, CELLS, seeds, finished_only=True)):
         raise SystemExit(f"{folder}: no fine-tuning runs (runs/CELL_SEED.json) of seeds {seeds}")
-    return found
+    return runs
 
 
 def main(argv=None):
@@ -77,8 +76,7 @@ def main(argv=None):
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
     parser.add_argument("--out", type=Path, help="also write the comparison as JSON here")
     args = parser.parse_args(argv)
-    runs = [[json.loads(run_file(folder, c, s).read_text()) for c, s in finished(folder, args.seeds)]
-            for folder in (args.a, args.b)]
+    runs = [finished_runs(folder, args.seeds) for folder in (args.a, args.b)]
     summary, lines = compare(*runs)
     print(f"A: {args.a}\nB: {args.b}\n")
     print("\n".join(lines))

@@ -64,8 +64,10 @@ def todo(out: Path, cells: list[str], seeds: list[int]) -> list[tuple[str, int]]
     return [(c, s) for c in cells for s in seeds if not run_file(out, c, s).exists()]
 
 
-def load_runs(out: Path, cells: list[str], seeds: list[int]) -> list[dict]:
-    return [json.loads(run_file(out, c, s).read_text()) for c in cells for s in seeds]
+def load_runs(out: Path, cells: list[str], seeds: list[int], *, finished_only: bool = False) -> list[dict]:
+    """The runs of cells × seeds (`finished_only`: those that `out` holds, for a study that ran only some)."""
+    keys = [(c, s) for c in cells for s in seeds if not finished_only or run_file(out, c, s).exists()]
+    return [json.loads(run_file(out, c, s).read_text()) for c, s in keys]
 
 
 def quartiles(values) -> str:

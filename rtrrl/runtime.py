@@ -53,11 +53,14 @@ def pin_to_one_core(core: int | None = None) -> int | None:
 
 def enable_compilation_cache(folder: os.PathLike) -> None:
     """Keep compiled XLA programs in `folder` across processes: the pipeline's stages compile the same agent
-    step and BC loss again and again (a repeat start measured ≈ 4 s instead of ≈ 17 s with the cache)."""
+    step and BC loss again and again (a repeat start measured ≈ 4 s instead of ≈ 17 s with the cache). Where
+    JAX's own variables are set (JAX_COMPILATION_CACHE_DIR, JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS), they
+    win: the test suite shares one cache between all its processes (tests/conftest.py)."""
     import jax
 
-    jax.config.update("jax_compilation_cache_dir", os.fspath(folder))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    jax.config.update("jax_compilation_cache_dir", os.environ.get("JAX_COMPILATION_CACHE_DIR", os.fspath(folder)))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs",
+                      float(os.environ.get("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", 0.5)))
 
 
 def exit_with_parent(poll_s: float = 2.0):

@@ -7,7 +7,6 @@ from typing import Callable, Sequence
 
 import equinox as eqx
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from rtrrl.networks import RecurrentNet
@@ -39,7 +38,7 @@ class PolicyDriver:
 
     def _act(self, obs, reset: bool):
         self.state, action, sigma, self.key = act(self.actor, self.encode, self.policy, self.sampled, self.state,
-                                                  jnp.asarray(obs, jnp.float32), reset, self.key)
+                                                  np.asarray(obs, np.float32), reset, self.key)
         self.sigmas.append(sigma)
         return action
 

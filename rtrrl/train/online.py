@@ -18,7 +18,6 @@ import time
 from dataclasses import dataclass, field
 from typing import Callable, Protocol
 
-import jax.numpy as jnp
 import numpy as np
 
 from rtrrl.agent import CompiledAgent
@@ -161,14 +160,16 @@ class OnlineLearner:
         return self.agent.unpack(self.buffers).actor
 
     def begin(self, obs):
-        self.buffers, action = self.agent.begin(self.buffers, jnp.asarray(obs))
+        self.buffers, action = self.agent.begin(self.buffers, np.asarray(obs))
         return action
 
     def step(self, obs, reward, terminated, truncated, obs_start):
-        obs_next = jnp.asarray(obs)
-        obs_start = obs_next if obs_start is None else jnp.asarray(obs_start)
+        # numpy in: the jitted step takes host arrays on its C++ path; jnp constructors would each dispatch
+        # (measured 0.2 ms of a 0.5 ms step)
+        obs_next = np.asarray(obs)
+        obs_start = obs_next if obs_start is None else np.asarray(obs_start)
         self.buffers, action, metrics = self.agent.step(
-            self.buffers, obs_next, jnp.float32(reward), jnp.bool_(terminated), jnp.bool_(truncated), obs_start
+            self.buffers, obs_next, np.float32(reward), np.bool_(terminated), np.bool_(truncated), obs_start
         )
         return action, np.asarray(metrics)  # waits for the step: the next action is ready too
 

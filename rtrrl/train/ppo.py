@@ -257,7 +257,7 @@ class PPOLearner:
         s, t, stored = self.state, len(self.steps["x"]), self.steps
         if t % self.ppo.config.chunk == 0:
             stored["starts"].append(self.states)
-        self.states, x, u, logp, v, action = self.ppo._act(s.actor, s.critic, self.states, jnp.asarray(obs), t == 0,
+        self.states, x, u, logp, v, action = self.ppo._act(s.actor, s.critic, self.states, np.asarray(obs), t == 0,
                                                            jax.random.fold_in(self.keys, t))
         for name, value in (("x", x), ("u", u), ("logp", logp), ("value", v)):
             stored[name].append(value)
@@ -267,7 +267,7 @@ class PPOLearner:
         self.steps["reward"].append(reward)
         if not (terminated or truncated):
             return self._act(obs), None
-        self.bootstrap = 0.0 if terminated else float(self.ppo._value(self.state.critic, self.states[1], jnp.asarray(obs)))
+        self.bootstrap = 0.0 if terminated else float(self.ppo._value(self.state.critic, self.states[1], np.asarray(obs)))
         return None, None
 
     @property

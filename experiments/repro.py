@@ -150,6 +150,10 @@ def main(argv=None):
         dvc("repro", *inputs, capture=False)
         changed = changed_stages()
     todo = {key: stages for key, stages in matrix.items() if changed & set(stages)}
+    # the members with the most stages first (LineTracking's cells also run its stages), so that the last
+    # member to start is a short one and no core waits long on it (smoke: 3 members on 2 jobs, 9.1 min
+    # with LrcSSM, the longest, last)
+    todo = dict(sorted(todo.items(), key=lambda item: -len(item[1])))
     print(f"{len(todo)} of {len(matrix)} (cell, seed) members to run: {', '.join(todo) or 'none'}")
     if args.dry:
         return

@@ -34,8 +34,9 @@ def _header(study: dict) -> str:
     states = ", ".join(f"{n} {s.lower()}" for s, n in study["states"].items())
     overrides = "".join(f" `--set {item}`" for item in study.get("overrides", []))
     overrides += f", clones `{study['checkpoints']}`" if study.get("checkpoints") else ""
+    busy = f", {study['busy_seconds'] / 3600:.1f} h with a trial running" if "busy_seconds" in study else ""
     return (f"Study `{study['study']}` ({study['cell']}, profile `{study['profile'] or 'params.yaml'}`{overrides}; {states}; "
-            f"{study['wall_seconds'] / 3600:.1f} h from the first trial's start to the last one's end; "
+            f"{study['wall_seconds'] / 3600:.1f} h from the first trial's start to the last one's end{busy}; "
             f"files in `sweeps/studies/{study['study']}/`). Objective: {OBJECTIVE_WORDS[study.get('objective', 'median')]}.")
 
 

@@ -40,6 +40,18 @@ def importances(study) -> dict[str, float]:
         return {}
 
 
+def busy_seconds(spans) -> float:
+    """The length of the union of (start, end) datetime spans: the time at least one trial ran, so a study
+    resumed in another session does not count the time between (trials that ended, complete or pruned)."""
+    total, reach = 0.0, None
+    for start, end in sorted(spans):
+        if reach is None or start > reach:
+            total, reach = total + (end - start).total_seconds(), end
+        elif end > reach:
+            total, reach = total + (end - reach).total_seconds(), end
+    return total
+
+
 def summary(study, kind: str, cell: str, profile: str | None, space: dict) -> dict:
     trials = study.get_trials(deepcopy=False)
     done = [t for t in trials if t.datetime_start and t.datetime_complete]
@@ -52,7 +64,10 @@ def summary(study, kind: str, cell: str, profile: str | None, space: dict) -> di
             "overrides": meta.get("overrides", []), "objective": meta.get("objective", "median"),
             "checkpoints": meta.get("checkpoints"),
             "before": {key.removeprefix("before."): value for key, value in meta.items() if key.startswith("before.")},
-            "states": states, "wall_seconds": wall, "best": None if best is None else trial_row(best),
+            "states": states, "wall_seconds": wall,
+            "busy_seconds": busy_seconds((t.datetime_start, t.datetime_complete) for t in done  # a killed trial's end
+                                         if t.state in (TrialState.COMPLETE, TrialState.PRUNED)),  # is when it was found
+            "best": None if best is None else trial_row(best),
             "importances": importances(study) if len(complete) >= 2 else {}, "trials": [trial_row(t) for t in trials]}
 
 

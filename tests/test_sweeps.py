@@ -456,3 +456,16 @@ def test_a_killed_sweep_takes_its_workers_with_it(tmp_path):
         time.sleep(0.1)
     os.kill(worker, signal.SIGKILL)
     pytest.fail("the worker outlived its sweep")
+
+
+def test_a_studys_busy_time_leaves_out_the_time_between_its_sessions():
+    from datetime import datetime, timedelta
+
+    from publish import busy_seconds
+
+    t0 = datetime(2026, 12, 21, 22, 0)
+    at = lambda minutes: t0 + timedelta(minutes=minutes)
+    # two workers overlapping in one session (0–10, 5–12), one span inside another (6–8), then a later session
+    spans = [(at(5), at(12)), (at(0), at(10)), (at(6), at(8)), (at(600), at(603))]
+    assert busy_seconds(spans) == (12 + 3) * 60
+    assert busy_seconds([]) == 0.0

@@ -66,6 +66,17 @@ def read_header(path: Path) -> dict:
     return header
 
 
+def weights_digest(path: Path) -> str:
+    """The first 16 hex digits of the SHA-256 of a checkpoint's weights (its header left out), so that two
+    files with the same weights match whatever their metadata say."""
+    import hashlib
+
+    read_header(path)
+    raw = Path(path).read_bytes()
+    (n,) = struct.unpack("<Q", raw[:8])
+    return hashlib.sha256(raw[8 + n :]).hexdigest()[:16]
+
+
 def load_model(path: Path, expect: dict | None = None) -> tuple[ModelSpec, BCModel, dict]:
     """(spec, model, meta). `expect` maps spec fields to required values (e.g. {"cell": "lru"})."""
     path = Path(path)

@@ -84,6 +84,7 @@ def main(argv=None):
     driver.check_checkpoints(args, params)
     args.study_name = args.study_name or f"bayes-{args.cell}-{args.profile or 'params'}"
     study = open_study(args)
+    driver.check_clones(study, driver.clone_digests(args, params))
     driver.describe(study, "bayes", args, space_of(args))
     driver.fail_dead_workers(study)  # a study whose sweep was killed
     print(f"study {args.study_name}: {driver.finished_trials(study)} trials finished, {remaining(args, study)} to "

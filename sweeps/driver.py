@@ -113,6 +113,30 @@ def check_checkpoints(args, params):
              f"{make_checkpoints_command(args.cell, seeds, args.profile, same)}{note}")
 
 
+def clone_digests(args, params) -> dict[str, str]:
+    """{checkpoint file name: `weights_digest`} of the clones that the trials fine-tune."""
+    from objective import checkpoint_path
+    from rtrrl.checkpoint import weights_digest
+
+    paths = [checkpoint_path(args.checkpoints, args.cell, seed) for seed in trial_seeds(args, params)]
+    return {path.name: weights_digest(path) for path in paths}
+
+
+def check_clones(study, digests: dict[str, str]):
+    """All trials of a study fine-tune the same clones: a study records their digests when it first starts
+    and refuses to resume on others. Behaviour cloning rebuilt on another CPU model gives other weights (XLA
+    compiles other kernels), and trials on two sets of clones would be compared as if they were one."""
+    stored = study.user_attrs.get("clones")
+    if stored is None:
+        study.set_user_attr("clones", digests)
+        return
+    other = sorted(name for name in stored.keys() | digests.keys() if stored.get(name) != digests.get(name))
+    if other:
+        detail = "; ".join(f"{name} weights {stored.get(name)} in the study, {digests.get(name)} here" for name in other)
+        sys.exit(f"error: study {study.study_name} fine-tunes other clones: {detail}. Resume it with the checkpoints "
+                 f"it started with, or start a new study (--study-name) on these")
+
+
 def storage(url: str | None, study_name: str):
     """An RDB URL, a `*.journal` file path, or None for sweeps/results/<study>.journal."""
     if url and not url.endswith(".journal"):

@@ -118,6 +118,7 @@ def main(argv=None):
     args.study_name = args.study_name or f"grid-{'full' if args.full else 'ofat'}-{args.cell}-{args.profile or 'params'}"
     study = open_study(args)
     baseline = baseline_of(params)
+    driver.check_clones(study, driver.clone_digests(args, params))
     driver.describe(study, "grid", args, {name: {"choices": values} for name, values in grid_with(baseline).items()}
                     | {"baseline": baseline, "full": args.full})
     driver.fail_dead_workers(study)  # a study whose sweep was killed: its points are queued again

@@ -1,4 +1,5 @@
-"""A study's results as committed files: sweeps/studies/STUDY/{summary.json, best.yaml, importance.png, study.journal}.
+"""A study's results as committed files: sweeps/studies/STUDY/{summary.json, best.yaml, importance.png, study.journal,
+clones/}.
 
     python sweeps/publish.py --study-name bayes-lrcssm-capped_shaped      # also what every sweep does at its end
 
@@ -8,13 +9,17 @@ objective only), its trials (number, state, params, value, the seeds' evaluation
 time from the first trial's start to the last one's end, the best trial, and Optuna's parameter importances
 (fANOVA, over the completed trials). best.yaml is the best trial's parameters as a profile
 (`python experiments/profile.py sweeps/studies/STUDY/best.yaml`); importance.png is Optuna's importance plot;
-study.journal a copy of the study (Optuna's journal format, whatever storage the sweep used).
+study.journal a copy of the study (Optuna's journal format, whatever storage the sweep used); clones/ the
+checkpoints its trials fine-tune, so that it resumes on any machine (`--checkpoints sweeps/studies/STUDY/clones`):
+behaviour cloning rebuilt on another CPU model gives other weights, and the study refuses those
+(driver.check_clones).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import shutil
 from pathlib import Path
 
 import driver
@@ -62,7 +67,7 @@ def summary(study, kind: str, cell: str, profile: str | None, space: dict) -> di
     meta = study.user_attrs
     return {"study": study.study_name, "kind": kind, "cell": cell, "profile": profile, "space": space,
             "overrides": meta.get("overrides", []), "objective": meta.get("objective", "median"),
-            "checkpoints": meta.get("checkpoints"),
+            "checkpoints": meta.get("checkpoints"), "clones": meta.get("clones", {}),
             "before": {key.removeprefix("before."): value for key, value in meta.items() if key.startswith("before.")},
             "states": states, "wall_seconds": wall,
             "busy_seconds": busy_seconds((t.datetime_start, t.datetime_complete) for t in done  # a killed trial's end
@@ -100,6 +105,21 @@ def copy_to_journal(study, path: Path):
                       to_storage=optuna.storages.JournalStorage(JournalFileBackend(str(path))))
 
 
+def copy_clones(study, folder: Path):
+    """The checkpoints whose weights digests the study recorded (user attributes "clones", found in
+    "checkpoints") into `folder`; one that is gone or whose weights changed since is left out."""
+    from rtrrl.checkpoint import weights_digest
+
+    source = Path(study.user_attrs.get("checkpoints", ""))
+    for name, digest in study.user_attrs.get("clones", {}).items():
+        src, dst = source / name, folder / name
+        if dst.exists() and weights_digest(dst) == digest:
+            continue
+        if src.exists() and weights_digest(src) == digest:
+            folder.mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(src, dst)
+
+
 def publish(study, kind: str, cell: str, profile: str | None, space: dict, folder: Path | None = None) -> Path:
     """Write the study's files into `folder` (default sweeps/studies/STUDY/); returns the folder."""
     folder = Path(folder or STUDIES / study.study_name)
@@ -110,6 +130,7 @@ def publish(study, kind: str, cell: str, profile: str | None, space: dict, folde
     if data["importances"]:
         importance_figure(study, folder / "importance.png")
     copy_to_journal(study, folder / "study.journal")
+    copy_clones(study, folder / "clones")
     return folder
 
 

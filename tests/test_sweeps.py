@@ -1,7 +1,8 @@
 """Optuna sweeps on real storage: a journal file with two worker processes, a PostgreSQL server that the
 test starts itself, a diverging trial that fails while the study goes on, a worker killed mid-trial whose
 trial fails and is retried (also the only worker, and up to the retry limit), a resumed grid that queues
-each point once, and missing checkpoints that stop a sweep before any worker starts."""
+each point once, missing checkpoints that stop a sweep before any worker starts, and a study that resumes
+only on the clones it started with."""
 
 import argparse
 import json
@@ -81,7 +82,7 @@ def test_bayes_sweep_with_two_workers_on_one_journal(tmp_path, checkpoints):
 
     best = load_params(ROOT / "params.yaml", tmp_path / "journal-test_best.yaml")  # a valid profile
     assert 1e-7 <= best.finetune.actor_lr <= 1e-4
-    published = tmp_path / "studies/journal-test"  # the files a sweep commits: summary, profile, journal
+    published = tmp_path / "studies/journal-test"  # the files a sweep commits: summary, profile, journal, clones
     summary = json.loads((published / "summary.json").read_text())
     assert summary["kind"] == "bayes" and summary["states"] == {"COMPLETE": 3} and summary["wall_seconds"] > 0
     assert summary["space"]["actor_lr"] == {"log_uniform": [1e-7, 1e-4]} and len(summary["trials"]) == 3
@@ -91,6 +92,10 @@ def test_bayes_sweep_with_two_workers_on_one_journal(tmp_path, checkpoints):
     copied = optuna.load_study(study_name="journal-test", storage=optuna.storages.JournalStorage(
         JournalFileBackend(str(published / "study.journal"))))
     assert [t.value for t in copied.trials] == [t.value for t in study.trials]
+    from rtrrl.checkpoint import weights_digest  # and the clones it fine-tuned, to resume it on another machine
+
+    assert summary["clones"] == {"lru_0.eqx": weights_digest(checkpoints / "lru_0.eqx")}
+    assert (published / "clones/lru_0.eqx").read_bytes() == (checkpoints / "lru_0.eqx").read_bytes()
     sys.path.insert(0, str(ROOT / "reports"))
     from hyperparameters import hyperparameter_lines  # the report's tables read the published files
 
@@ -469,3 +474,32 @@ def test_a_studys_busy_time_leaves_out_the_time_between_its_sessions():
     spans = [(at(5), at(12)), (at(0), at(10)), (at(6), at(8)), (at(600), at(603))]
     assert busy_seconds(spans) == (12 + 3) * 60
     assert busy_seconds([]) == 0.0
+
+
+def test_a_study_resumes_only_on_the_clones_it_started_with(tmp_path, checkpoints):
+    """The study records its clones' weights; a copy with other metadata is the same clone, one changed weight
+    makes another clone and stops the resume."""
+    import driver
+    import equinox as eqx
+    import jax
+    import jax.numpy as jnp
+
+    from rtrrl.checkpoint import load_model, save_model
+
+    args = argparse.Namespace(checkpoints=checkpoints, cell="lru", seeds_per_trial=None)
+    params = driver.load(argparse.Namespace(params=ROOT / "params.yaml", profile="smoke", overrides=[]))
+    study = optuna.create_study(direction="maximize")
+    driver.check_clones(study, driver.clone_digests(args, params))
+    assert list(study.user_attrs["clones"]) == ["lru_0.eqx"]
+
+    spec, model, _ = load_model(checkpoints / "lru_0.eqx")
+    save_model(tmp_path / "same/lru_0.eqx", spec, model, {"stage": "rebuilt elsewhere"})
+    driver.check_clones(study, driver.clone_digests(argparse.Namespace(**{**vars(args), "checkpoints": tmp_path / "same"}),
+                                                     params))
+    leaves, treedef = jax.tree_util.tree_flatten(model)
+    first = next(i for i, leaf in enumerate(leaves) if eqx.is_inexact_array(leaf))
+    leaves[first] = leaves[first] + jnp.float32(1e-6)
+    save_model(tmp_path / "other/lru_0.eqx", spec, treedef.unflatten(leaves))
+    other = argparse.Namespace(**{**vars(args), "checkpoints": tmp_path / "other"})
+    with pytest.raises(SystemExit, match="fine-tunes other clones: lru_0.eqx weights"):
+        driver.check_clones(study, driver.clone_digests(other, params))

@@ -88,10 +88,10 @@ def test_a_bad_flag_stops_the_command_with_one_line_naming_flag_and_key(flags, m
 
 
 def test_every_command_has_help():
-    for script in ["experiments/demos.py", "experiments/pretrain.py", "experiments/evaluate.py",
-                   "experiments/finetune.py", "experiments/stage.py", "experiments/pendulum.py",
-                   "experiments/clone_study.py", "experiments/profile.py", "experiments/repro.py", "experiments/random_directions.py", "experiments/finetune_study.py",
-                   "experiments/pedal_scaling.py", "reports/make_report.py", "sweeps/grid.py", "sweeps/bayes.py", "sweeps/publish.py"]:
+    commands = sorted(path.relative_to(ROOT).as_posix() for folder in ("experiments", "sweeps", "reports")
+                      for path in (ROOT / folder).glob("*.py") if 'if __name__ == "__main__":' in path.read_text())
+    assert "sweeps/replicate.py" in commands and len(commands) >= 18
+    for script in commands:
         result = subprocess.run([sys.executable, script, "--help"], cwd=ROOT, capture_output=True, text=True,
                                 timeout=300)
         assert result.returncode == 0 and "usage:" in result.stdout, script

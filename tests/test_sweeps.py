@@ -104,6 +104,18 @@ def test_bayes_sweep_with_two_workers_on_one_journal(tmp_path, checkpoints):
     assert row.endswith(f"| {summary['best']['params']['actor_lr']:.3g} |") and "No grid study published yet" in page
     assert ("sweeps/journal-test_importance.png" in page) == (tmp_path / "figures/journal-test_importance.png").exists()
 
+    import replicate  # the best trial again: with its own noise it gives its value, with other noise another
+
+    top = max(study.trials, key=lambda t: t.value)
+    replicate.main(["--study-name", "journal-test", "--storage", str(journal), "--top", "1", "--draws", "1",
+                    "--offsets", "0", "--jobs", "1", "--out", str(published)])
+    (row,) = json.loads((published / "replicates.json").read_text())
+    assert row["trial"] == top.number and [d["noise_seed_offset"] for d in row["replicates"]] == [100, 0]
+    assert row["replicates"][1]["paired"] == pytest.approx(top.value, rel=1e-6, abs=0)
+    run = json.loads((published / f"replicates/trial_{top.number}/noise_+100/runs/lru_0.json").read_text())
+    assert [e["return"] for e in run["before"]] == before and run["laps"] != []
+    assert f"| {top.number} | " in (published / "replicates.md").read_text()
+
     import mlflow
 
     client = mlflow.MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}")

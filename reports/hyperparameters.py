@@ -56,6 +56,16 @@ def grid_lines(study: dict) -> list[str]:
     return lines + ["", "Bold: the baseline (the profile's value); every other row of a point is at the baseline.", ""]
 
 
+def replicate_lines(study: dict, folder: Path = STUDIES) -> list[str]:
+    """The study's best trials run again with other action noise (`sweeps/replicate.py`), where they were."""
+    table = Path(folder) / study["study"] / "replicates.md"
+    if not table.exists():
+        return []
+    return [f"The best trials again with other action noise (the same clones and tracks; `python sweeps/replicate.py "
+            f"--study-name {study['study']}`), each replicate's paired change (episodes that rose):", "",
+            *table.read_text().splitlines(), ""]
+
+
 def bayes_lines(study: dict, figures: Path, folder: Path = STUDIES) -> list[str]:
     best = study["best"] or {"params": {}, "value": float("nan"), "number": "—"}
     lines = [_header(study), "", "| hyperparameter | paper's range | ours | best trial |", "|---|---|---|---|"]
@@ -101,4 +111,5 @@ def hyperparameter_lines(finetune, figures: Path, folder: Path = STUDIES) -> lis
                       ""]
         for study in mine:
             lines += grid_lines(study) if render else bayes_lines(study, figures, folder)
+            lines += replicate_lines(study, folder)
     return lines + ["### Final configuration", ""] + final_lines(finetune)

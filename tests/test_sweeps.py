@@ -115,6 +115,8 @@ def test_bayes_sweep_with_two_workers_on_one_journal(tmp_path, checkpoints):
     run = json.loads((published / f"replicates/trial_{top.number}/noise_+100/runs/lru_0.json").read_text())
     assert [e["return"] for e in run["before"]] == before and run["laps"] != []
     assert f"| {top.number} | " in (published / "replicates.md").read_text()
+    page = "\n".join(hyperparameter_lines(best.finetune, tmp_path / "figures", folder=tmp_path / "studies"))
+    assert "sweeps/replicate.py --study-name journal-test" in page and f"| {top.number} | " in page  # the report shows them
 
     import mlflow
 

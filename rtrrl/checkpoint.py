@@ -66,15 +66,20 @@ def read_header(path: Path) -> dict:
     return header
 
 
+def _weights_bytes(path: Path) -> bytes:
+    """The serialised leaves: what follows the header."""
+    raw = Path(path).read_bytes()
+    (n,) = struct.unpack("<Q", raw[:8])
+    return raw[8 + n :]
+
+
 def weights_digest(path: Path) -> str:
     """The first 16 hex digits of the SHA-256 of a checkpoint's weights (its header left out), so that two
     files with the same weights match whatever their metadata say."""
     import hashlib
 
     read_header(path)
-    raw = Path(path).read_bytes()
-    (n,) = struct.unpack("<Q", raw[:8])
-    return hashlib.sha256(raw[8 + n :]).hexdigest()[:16]
+    return hashlib.sha256(_weights_bytes(path)).hexdigest()[:16]
 
 
 def load_model(path: Path, expect: dict | None = None) -> tuple[ModelSpec, BCModel, dict]:
@@ -88,10 +93,9 @@ def load_model(path: Path, expect: dict | None = None) -> tuple[ModelSpec, BCMod
             tuple(value) if isinstance(value, (list, tuple)) else value
         ):
             raise CheckpointError(f"{path}: written for {name}={stored!r}, but {name}={value!r} was expected")
-    (n,) = struct.unpack("<Q", path.read_bytes()[:8])
     skeleton = spec.build(jax.random.PRNGKey(0))
     try:
-        model = eqx.tree_deserialise_leaves(io.BytesIO(path.read_bytes()[8 + n :]), skeleton)
+        model = eqx.tree_deserialise_leaves(io.BytesIO(_weights_bytes(path)), skeleton)
     except Exception as err:
         raise CheckpointError(f"{path}: weights do not match the stored architecture {spec} ({err})") from err
     return spec, model, header["meta"]

@@ -29,7 +29,7 @@ from optuna.trial import TrialState
 
 from publish import STUDIES
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = driver.ROOT
 NOISE_STEP = 100  # draw d runs clone s with the action noise of seed s + 100·d
 
 

@@ -39,7 +39,7 @@ from tqdm import tqdm
 from rtrrl.cells import CELLS
 from rtrrl.cli import add_params_arguments, params_from_args
 from rtrrl.comparison import paired_change
-from rtrrl.config import ConfigError, Params, load_params, params_to_dict
+from rtrrl.config import Params, params_to_dict
 from rtrrl.paper import CARRACING_AFTER_FINETUNING, CARRACING_SHIFT
 from rtrrl.recovery import recovered, shift_milestones
 from rtrrl.tasks import DEFAULT_TASK, TASKS
@@ -192,7 +192,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--checkpoints", type=Path, default=Path("reports/clone_study/checkpoints"),
                         help="the clones, CELL_SEED.eqx (experiments/clone_study.py)")
     parser.add_argument("--profile", help="profile name (experiments/profiles/NAME.yaml) or YAML file over the "
-                                          "paper profile")
+                                          "paper profile (or over --params)")
     parser.add_argument("--algo", choices=["rtrrl", "ppo"], default="rtrrl")
     parser.add_argument("--shift", action="store_true",
                         help="the shift experiment: RTRRL for shift.laps laps, the steering offset shift.delta from "
@@ -203,7 +203,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--jobs", type=int, default=2, help="(cell, seed) runs side by side, one core each")
     parser.add_argument("--eval-every-lap", action="store_true",
-                        help="also evaluate the mode after every lap (laps.jsonl's eval_returns; ≈ 3 episodes per lap)")
+                        help="also evaluate the mode after every lap (laps.jsonl's eval_returns; ≈ 3 episodes per lap); "
+                             "off without this flag, whatever the profile's env.eval_every_lap")
     add_params_arguments(parser)
     return parser
 
@@ -213,15 +214,11 @@ def parse_args(argv=None) -> argparse.Namespace:
     args = parser.parse_args(argv)
     if args.shift and args.algo != "rtrrl":
         parser.error("--shift runs RTRRL (the paper's shift experiment); leave out --algo")
-    start = None
-    if args.profile:
-        path = Path(args.profile)
-        path = path if path.suffix in (".yaml", ".yml") else ROOT / "experiments/profiles" / f"{args.profile}.yaml"
-        try:
-            start = load_params(ROOT / "experiments/profiles/paper.yaml", path)
-        except ConfigError as err:
-            parser.exit(1, f"error: {err}\n")
-    params = params_from_args(parser, args, [], TASKS[DEFAULT_TASK], start=start)
+    profile = None
+    if args.profile:  # over --params, else over the paper profile
+        profile = Path(args.profile)
+        profile = profile if profile.suffix in (".yaml", ".yml") else ROOT / "experiments/profiles" / f"{profile}.yaml"
+    params = params_from_args(parser, args, [], TASKS[DEFAULT_TASK], profile=profile)
     args.params = dataclasses.replace(params, env=dataclasses.replace(params.env, eval_every_lap=args.eval_every_lap))
     missing = [f"{c}_{s}.eqx" for c in args.cells for s in args.seeds if not (args.checkpoints / f"{c}_{s}.eqx").exists()]
     if missing:

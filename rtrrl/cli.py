@@ -19,7 +19,7 @@ from typing import Literal
 
 import yaml
 
-from rtrrl.config import ConfigError, Params, load_params, merge, parse_params, params_to_dict
+from rtrrl.config import ConfigError, Params, load_params, merge, parse_params, params_to_dict, read_yaml
 from rtrrl.tasks import TASKS, Task
 
 
@@ -120,12 +120,15 @@ def _nested(dotted: str, value) -> dict:
 
 
 def params_from_args(parser: argparse.ArgumentParser, args, flags: list[Flag], task: Task,
-                     keys: dict[str, str] | None = None, start: Params | None = None) -> Params:
-    """The params of this command: the start (`--params`, else `start`, else the paper profile), the given flags,
-    then `--set`. `keys` re-targets flags for this run (e.g. `--laps` at the shift stage's laps). Bad values exit
-    with one line naming the flag and the key."""
+                     keys: dict[str, str] | None = None, start: Params | None = None,
+                     profile: Path | None = None) -> Params:
+    """The params of this command: the start (`--params`, else `start`, else the paper profile), `profile`'s
+    overrides on top, the given flags, then `--set`. `keys` re-targets flags for this run (e.g. `--laps` at the
+    shift stage's laps). Bad values exit with one line naming the flag and the key."""
     try:
         params = load_params(args.params_file) if args.params_file else (start or Params())
+        if profile is not None:
+            params = parse_params(merge(params_to_dict(params), read_yaml(profile)), str(profile))
         data = params_to_dict(params)
         for flag in flags:
             value = getattr(args, _dest(flag))

@@ -8,6 +8,7 @@ from pathlib import Path
 import jax
 import numpy as np
 import pytest
+import yaml
 
 from rtrrl.checkpoint import save_model
 from rtrrl.model import ModelSpec
@@ -15,7 +16,8 @@ from rtrrl.policy import action_scale
 from rtrrl.recovery import recovered, shift_milestones
 from rtrrl.tasks import TASKS
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "experiments"))
 import finetune_study  # noqa: E402
 
 
@@ -192,3 +194,19 @@ def test_two_studies_are_compared_episode_by_episode_on_the_same_clones():
     other = [{**b[0], "before": [ep(1.0), ep(100.0), ep(200.0)]}]
     with pytest.raises(SystemExit, match="not the same clones"):
         compare_studies.compare(a, other)
+
+
+def test_the_profile_goes_over_params_and_set_over_both(tmp_path):
+    (tmp_path / "ckpt").mkdir()
+    (tmp_path / "ckpt" / "lru_0.eqx").touch()  # parse_args only checks that the clone exists
+    base = tmp_path / "base.yaml"
+    data = yaml.safe_load((ROOT / "params.yaml").read_text())  # a params file writes every key
+    data["env"]["lap_steps"], data["finetune"]["sigma_max"] = 777, 0.5
+    base.write_text(yaml.safe_dump(data))
+    argv = ["--cells", "lru", "--seeds", "0", "--checkpoints", str(tmp_path / "ckpt"), "--out", str(tmp_path / "out"),
+            "--params", str(base), "--profile", "capped_shaped", "--set", "finetune.actor_lr=4e-6"]
+    params = finetune_study.parse_args(argv).params
+    profile = finetune_study.parse_args(argv[:8] + ["--profile", "capped_shaped"]).params
+    assert params.env.lap_steps == 777  # from --params, which the profile leaves alone
+    assert params.finetune.sigma_max == profile.finetune.sigma_max != 0.5  # the profile wins over --params
+    assert params.finetune.actor_lr == 4e-6  # --set wins over both

@@ -1,4 +1,4 @@
-# Session 8's fine-tuning regime (README "Session 8"): the behaviour policy's σ capped at 0.1 (the clones'
+# Session 8's fine-tuning regime (docs/finetuning-notebook.md, "Session 8"): the behaviour policy's σ capped at 0.1 (the clones'
 # samples drive every lap), Adam on both networks with the critic alone for the first 3000 steps, and
 # potential-based shaping of the tile reward for the learners. Actor 3e-6 lifts the LrcSSM seed-0 clone by
 # +153 (median, mode); the other clones stay within ±100. The starting point of the sweeps.

@@ -4,10 +4,12 @@ groups, and the parser start every command shares."""
 from __future__ import annotations
 
 import argparse
+import dataclasses
 from concurrent.futures import ProcessPoolExecutor
 from multiprocessing import get_context
+from pathlib import Path
 
-from rtrrl.cli import Flag, add_flags, add_params_arguments
+from rtrrl.cli import Flag, add_flags, add_params_arguments, params_from_args
 from rtrrl.runtime import exit_with_parent, pin_to_one_core
 from rtrrl.tasks import DEFAULT_TASK, TASKS
 
@@ -79,6 +81,37 @@ def command_parser(doc: str) -> argparse.ArgumentParser:
     parser.add_argument("--task", choices=sorted(TASKS), default=DEFAULT_TASK)
     add_params_arguments(parser)
     return parser
+
+
+PROFILES = Path(__file__).resolve().parent / "profiles"
+
+
+def profile_file(profile: str) -> Path:
+    """A profile's YAML: a name (experiments/profiles/NAME.yaml) or a path ending in .yaml/.yml."""
+    path = Path(profile)
+    return path if path.suffix in (".yaml", ".yml") else PROFILES / f"{profile}.yaml"
+
+
+def add_profile_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--profile", help="profile name (experiments/profiles/NAME.yaml) or YAML file over the "
+                                          "paper profile (or over --params)")
+
+
+def study_params(parser: argparse.ArgumentParser, args: argparse.Namespace, eval_every_lap: bool):
+    """A study's params: --params (else the paper profile), --profile's overrides on top, then --set, with
+    env.eval_every_lap as given (a study judges its runs once, after their laps, unless asked)."""
+    profile = profile_file(args.profile) if args.profile else None
+    params = params_from_args(parser, args, [], TASKS[DEFAULT_TASK], profile=profile)
+    return dataclasses.replace(params, env=dataclasses.replace(params.env, eval_every_lap=eval_every_lap))
+
+
+def exit_unless_clones(parser: argparse.ArgumentParser, checkpoints: Path, cells: list[str], seeds: list[int]):
+    """Exit with one line naming the clones (CELL_SEED.eqx) missing from `checkpoints` and the command that
+    makes them."""
+    missing = [f"{c}_{s}.eqx" for c in cells for s in seeds if not (checkpoints / f"{c}_{s}.eqx").exists()]
+    if missing:
+        parser.exit(1, f"error: {checkpoints}: missing {', '.join(missing)}; make them with: "
+                       f"python experiments/clone_study.py\n")
 
 
 def add_cores_flag(parser: argparse.ArgumentParser) -> None:

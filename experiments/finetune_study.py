@@ -25,19 +25,18 @@ median over seeds of the last un-shifted lap, the first and the best fully shift
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
-from common import pinned_pool
+from common import add_profile_argument, exit_unless_clones, pinned_pool, study_params
 from study_folder import check_resumable, load_runs, medians_at_scales, penalty_scales, quartiles, save_run, todo
 from tqdm import tqdm
 
 from rtrrl.cells import CELLS
-from rtrrl.cli import add_params_arguments, params_from_args
+from rtrrl.cli import add_params_arguments
 from rtrrl.comparison import paired_change
 from rtrrl.config import Params, params_to_dict
 from rtrrl.paper import CARRACING_AFTER_FINETUNING, CARRACING_SHIFT
@@ -191,8 +190,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
     parser.add_argument("--checkpoints", type=Path, default=Path("reports/clone_study/checkpoints"),
                         help="the clones, CELL_SEED.eqx (experiments/clone_study.py)")
-    parser.add_argument("--profile", help="profile name (experiments/profiles/NAME.yaml) or YAML file over the "
-                                          "paper profile (or over --params)")
+    add_profile_argument(parser)
     parser.add_argument("--algo", choices=["rtrrl", "ppo"], default="rtrrl")
     parser.add_argument("--shift", action="store_true",
                         help="the shift experiment: RTRRL for shift.laps laps, the steering offset shift.delta from "
@@ -214,16 +212,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     args = parser.parse_args(argv)
     if args.shift and args.algo != "rtrrl":
         parser.error("--shift runs RTRRL (the paper's shift experiment); leave out --algo")
-    profile = None
-    if args.profile:  # over --params, else over the paper profile
-        profile = Path(args.profile)
-        profile = profile if profile.suffix in (".yaml", ".yml") else ROOT / "experiments/profiles" / f"{profile}.yaml"
-    params = params_from_args(parser, args, [], TASKS[DEFAULT_TASK], profile=profile)
-    args.params = dataclasses.replace(params, env=dataclasses.replace(params.env, eval_every_lap=args.eval_every_lap))
-    missing = [f"{c}_{s}.eqx" for c in args.cells for s in args.seeds if not (args.checkpoints / f"{c}_{s}.eqx").exists()]
-    if missing:
-        parser.exit(1, f"error: {args.checkpoints}: missing {', '.join(missing)}; make them with: "
-                       f"python experiments/clone_study.py\n")
+    args.params = study_params(parser, args, eval_every_lap=args.eval_every_lap)
+    exit_unless_clones(parser, args.checkpoints, args.cells, args.seeds)
     return args
 
 

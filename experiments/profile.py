@@ -13,10 +13,9 @@ import sys
 from pathlib import Path
 
 import yaml
+from common import PROFILES, profile_file
 
 from rtrrl.config import ConfigError, load_params, params_to_dict
-
-PROFILES = Path(__file__).resolve().parent / "profiles"
 
 
 def main(argv=None):
@@ -25,9 +24,8 @@ def main(argv=None):
                         "or a YAML file of overrides (e.g. a sweep's best parameters)")
     parser.add_argument("--out", type=Path, default=Path("params.yaml"))
     args = parser.parse_args(argv)
-    source = Path(args.profile) if args.profile.endswith((".yaml", ".yml")) else PROFILES / f"{args.profile}.yaml"
     paper = PROFILES / "paper.yaml"
-    overrides = None if args.profile == "paper" else source
+    overrides = None if args.profile == "paper" else profile_file(args.profile)
     try:
         params = load_params(paper, overrides)  # an error names the file at fault: paper.yaml or the profile
     except ConfigError as err:

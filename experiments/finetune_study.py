@@ -43,8 +43,6 @@ from rtrrl.paper import CARRACING_AFTER_FINETUNING, CARRACING_SHIFT
 from rtrrl.recovery import recovered, shift_milestones
 from rtrrl.tasks import DEFAULT_TASK, TASKS
 
-ROOT = Path(__file__).resolve().parents[1]
-
 
 def run_one(cell: str, seed: int, args: argparse.Namespace) -> dict:
     """Evaluate the clone, fine-tune it, evaluate the result (--shift: the evaluations "before_shifted" and

@@ -40,8 +40,12 @@ from rtrrl.tasks import DEFAULT_TASK, TASKS
 DRAW_STRIDE = 100
 
 
+def clone_folder(out: Path, cell: str, seed: int) -> Path:
+    return out / "runs" / f"{cell}_{seed}"
+
+
 def draw_folder(out: Path, cell: str, seed: int, draw: int) -> Path:
-    return out / "runs" / f"{cell}_{seed}" / f"draw_{draw}"
+    return clone_folder(out, cell, seed) / f"draw_{draw}"
 
 
 def returns(evaluation: Path) -> list[float]:
@@ -73,7 +77,7 @@ def compare_draws(cell: str, seed: int, args: argparse.Namespace) -> dict:
     from rtrrl.checkpoint import load_model, save_model
     from rtrrl.perturb import cosine, flat_change, moved_by
 
-    folder = args.out / "runs" / f"{cell}_{seed}"
+    folder = clone_folder(args.out, cell, seed)
     clone_path = args.checkpoints / f"{cell}_{seed}.eqx"
     spec, clone, _ = load_model(clone_path)
     changes = [flat_change(clone, load_model(draw_folder(args.out, cell, seed, d) / "actor.eqx")[1])

@@ -34,8 +34,7 @@ def random_directions(before, after, count: int, seed: int = 0) -> list:
 
 def distance(before, after) -> float:
     """‖θ_after − θ_before‖₂ over the float leaves."""
-    a, b = (jax.tree.leaves(eqx.filter(m, eqx.is_inexact_array)) for m in (before, after))
-    return float(np.sqrt(sum(np.sum((np.asarray(y) - np.asarray(x)) ** 2) for x, y in zip(a, b, strict=True))))
+    return float(np.linalg.norm(flat_change(before, after)))
 
 
 def flat_change(before, after) -> np.ndarray:

@@ -118,11 +118,29 @@ class Run:
         self._metrics = []
 
 
+@contextmanager
+def _store_lock():
+    """Hold an exclusive lock on `<database>.lock` while the store is a SQLite file (nothing otherwise)."""
+    uri = tracking_uri()
+    if not uri.startswith("sqlite:///"):
+        yield
+        return
+    import fcntl
+
+    with open(uri[len("sqlite:///"):] + ".lock", "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+
+
 def parent_run(stage: str, group: str) -> str:
     """The id of the parent run for `stage` in `group` (e.g. a pipeline's params hash), created once.
 
-    Processes that look at the same time (the matrix members of `experiments/repro.py`, sweep workers) may
-    each create one: all of them then take the oldest (start time, then id) and delete their own."""
+    Processes that look at the same time (the matrix members of `experiments/repro.py`, sweep workers) find
+    or create it under a file lock on a SQLite store. On a tracking server, where there is no lock, each may
+    create one: each then takes the oldest it sees (start time, then id) and deletes its own."""
     client = _client()
     experiment = ensure_experiment()
     query = f"tags.`rtrrl.stage` = '{stage}' and tags.`rtrrl.group` = '{group}' and tags.`rtrrl.parent` = 'true'"
@@ -131,12 +149,13 @@ def parent_run(stage: str, group: str) -> str:
         found = client.search_runs([experiment], filter_string=query, max_results=100)
         return min(found, key=lambda r: (r.info.start_time, r.info.run_id)).info.run_id if found else None
 
-    if (existing := oldest()) is not None:
-        return existing
-    run = client.create_run(experiment, run_name=stage, tags={"rtrrl.stage": stage, "rtrrl.group": group,
-                                                              "rtrrl.parent": "true", **source_tags()})
-    client.set_terminated(run.info.run_id)
-    chosen = oldest()
+    with _store_lock():
+        if (existing := oldest()) is not None:
+            return existing
+        run = client.create_run(experiment, run_name=stage, tags={"rtrrl.stage": stage, "rtrrl.group": group,
+                                                                  "rtrrl.parent": "true", **source_tags()})
+        client.set_terminated(run.info.run_id)
+        chosen = oldest()
     if chosen != run.info.run_id:
         client.delete_run(run.info.run_id)
     return chosen

@@ -81,9 +81,10 @@ def test_a_sweep_trial_writes_each_lap_as_it_ends(store):
             assert len(store.get_metric_history(run.run_id, "seed0.lap_return")) == lap + 1
 
 
-def _parent_after(barrier, results, group):
-    barrier.wait()  # all processes look for the parent at once, before any has created one
-    results.put(tracking.parent_run("race", group))
+def _parent_after(barrier, results, groups):
+    for group in groups:
+        barrier.wait()  # all processes look for the parent at once, before any has created one
+        results.put((group, tracking.parent_run("race", group)))
 
 
 def test_processes_that_create_a_stages_parent_at_once_all_take_one(store):
@@ -91,17 +92,20 @@ def test_processes_that_create_a_stages_parent_at_once_all_take_one(store):
     import multiprocessing as mp
 
     ctx = mp.get_context("spawn")  # the children inherit MLFLOW_TRACKING_URI from the fixture's environment
+    groups = [f"racing-{i}" for i in range(6)]  # several rounds: a race that is lost now and then shows up
     barrier, results = ctx.Barrier(4), ctx.Queue()
-    procs = [ctx.Process(target=_parent_after, args=(barrier, results, "racing")) for _ in range(4)]
+    procs = [ctx.Process(target=_parent_after, args=(barrier, results, groups)) for _ in range(4)]
     for proc in procs:
         proc.start()
-    ids = [results.get(timeout=120) for _ in procs]
+    taken = [results.get(timeout=120) for _ in range(len(procs) * len(groups))]
     for proc in procs:
         proc.join()
-    query = "tags.`rtrrl.stage` = 'race' and tags.`rtrrl.group` = 'racing'"
-    active = store.search_runs([tracking.ensure_experiment()], filter_string=query)
-    assert len(set(ids)) == 1 and [r.info.run_id for r in active] == ids[:1], (ids, active)
-    assert tracking.parent_run("race", "racing") == ids[0]
+    for group in groups:
+        ids = [run_id for g, run_id in taken if g == group]
+        query = f"tags.`rtrrl.stage` = 'race' and tags.`rtrrl.group` = '{group}'"
+        active = store.search_runs([tracking.ensure_experiment()], filter_string=query)
+        assert len(set(ids)) == 1 and [r.info.run_id for r in active] == ids[:1], (group, ids, active)
+        assert tracking.parent_run("race", group) == ids[0]
 
 
 def test_stage_seconds_are_the_wall_time_of_each_finished_child_run_of_the_group(store):

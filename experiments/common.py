@@ -9,7 +9,7 @@ from concurrent.futures import ProcessPoolExecutor
 from multiprocessing import get_context
 from pathlib import Path
 
-from rtrrl.cli import Flag, add_flags, add_params_arguments, params_from_args
+from rtrrl.cli import Flag, add_flags, add_params_arguments, params_from_args, profile_file
 from rtrrl.runtime import exit_with_parent, pin_to_one_core
 from rtrrl.tasks import DEFAULT_TASK, TASKS
 
@@ -81,20 +81,6 @@ def command_parser(doc: str) -> argparse.ArgumentParser:
     parser.add_argument("--task", choices=sorted(TASKS), default=DEFAULT_TASK)
     add_params_arguments(parser)
     return parser
-
-
-PROFILES = Path(__file__).resolve().parent / "profiles"
-
-
-def profile_file(profile: str) -> Path:
-    """A profile's YAML: a name (experiments/profiles/NAME.yaml) or a path ending in .yaml/.yml."""
-    path = Path(profile)
-    return path if path.suffix in (".yaml", ".yml") else PROFILES / f"{profile}.yaml"
-
-
-def add_profile_argument(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--profile", help="profile name (experiments/profiles/NAME.yaml) or YAML file over the "
-                                          "paper profile (or over --params)")
 
 
 def study_params(parser: argparse.ArgumentParser, args: argparse.Namespace, eval_every_lap: bool):

@@ -26,12 +26,12 @@ import time
 from pathlib import Path
 
 import numpy as np
-from common import add_profile_argument, exit_unless_clones, pinned_pool, study_params
+from common import exit_unless_clones, pinned_pool, study_params
 from study_folder import check_resumable
 from tqdm import tqdm
 
 from rtrrl.cells import CELLS
-from rtrrl.cli import add_params_arguments
+from rtrrl.cli import add_params_arguments, add_profile_argument
 from rtrrl.comparison import paired_change
 from rtrrl.config import Params, params_to_dict
 from rtrrl.tasks import DEFAULT_TASK, TASKS

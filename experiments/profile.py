@@ -13,7 +13,7 @@ import sys
 from pathlib import Path
 
 import yaml
-from common import PROFILES, profile_file
+from rtrrl.cli import PROFILES, profile_file
 
 from rtrrl.config import ConfigError, load_params, params_to_dict
 

@@ -30,7 +30,7 @@ import yaml
 from optuna.exceptions import ExperimentalWarning, UpdateFinishedTrialError
 from optuna.trial import TrialState
 
-from rtrrl.cli import add_set_argument, with_overrides
+from rtrrl.cli import add_profile_argument, add_set_argument, profile_file, with_overrides
 from rtrrl.outputs import CARRACING_OUTPUTS
 
 warnings.filterwarnings("ignore", category=ExperimentalWarning)  # heartbeat and retry are experimental
@@ -50,8 +50,7 @@ def parser(description: str) -> argparse.ArgumentParser:
     from objective import OBJECTIVES
 
     p = argparse.ArgumentParser(description=description, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--profile", default=None, help="profile name (experiments/profiles/NAME.yaml) or YAML file "
-                   "applied on top of params.yaml")
+    add_profile_argument(p, "params.yaml (or --params)")
     p.add_argument("--params", type=Path, default=ROOT / "params.yaml")
     add_set_argument(p)
     p.add_argument("--study-name", default=None, help="resume a study by its name")
@@ -70,19 +69,12 @@ def parser(description: str) -> argparse.ArgumentParser:
     return p
 
 
-def profile_path(profile: str | None) -> Path | None:
-    if profile is None:
-        return None
-    path = Path(profile)
-    return path if path.suffix in (".yaml", ".yml") else ROOT / "experiments/profiles" / f"{profile}.yaml"
-
-
 def load(args):
     """params.yaml (or --params), the profile on top, then --set."""
     from rtrrl.config import ConfigError, load_params
 
     try:
-        return with_overrides(load_params(args.params, profile_path(args.profile)), args.overrides)
+        return with_overrides(load_params(args.params, args.profile and profile_file(args.profile)), args.overrides)
     except ConfigError as err:
         sys.exit(f"error: {err}")
 

@@ -29,6 +29,8 @@ from optuna.trial import TrialState
 
 from publish import STUDIES
 
+from rtrrl.cli import profile_file
+
 ROOT = driver.ROOT
 NOISE_STEP = 100  # draw d runs clone s with the action noise of seed s + 100·d
 
@@ -49,7 +51,7 @@ def replicate_command(study, trial, offset: int, out: Path, jobs: int) -> list[s
     params = driver.load(argparse.Namespace(params=ROOT / "params.yaml", profile=meta["profile"],
                                             overrides=meta["overrides"]))
     seeds = driver.trial_seeds(argparse.Namespace(seeds_per_trial=meta["seeds_per_trial"]), params)
-    profile = driver.profile_path(meta["profile"])
+    profile = meta["profile"] and profile_file(meta["profile"])
     command = [sys.executable, str(ROOT / "experiments/finetune_study.py"), "--cells", meta["cell"],
                "--seeds", *map(str, seeds), "--checkpoints", meta["checkpoints"], "--noise-seed-offset", str(offset),
                "--jobs", str(jobs), "--out", str(out)]

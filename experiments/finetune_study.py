@@ -12,7 +12,8 @@ and evaluated again. With --shift the run is the shift experiment instead: RTRRL
 steering offset δ_s from total step N_s on (params shift.*), the clone evaluated without and with the shift, the
 fine-tuned actor with it. A run that diverges (`RunDiverged`) is recorded as such, without an evaluation
 after, and the table counts it. Each run's result is OUT/runs/CELL_SEED.json, so a killed study resumes where it
-stopped (under the same recipe, stored in OUT/settings.json: anything else is refused). OUT/finetune_study.md
+stopped (under the same recipe, stored in OUT/settings.json, and on the same clones, whose weights digest each run
+file keeps: anything else is refused). OUT/finetune_study.md
 and .json hold the table: per cell, median [IQR] over seeds × tracks before and after, the change of the
 median, the paired change (median over episodes of after − before) and how many episodes rose, how many seeds'
 medians rose, and the paper's mean ± std after fine-tuning; then the medians rescored at other penalty scales,
@@ -32,7 +33,8 @@ from pathlib import Path
 
 import numpy as np
 from common import exit_unless_clones, pinned_pool, study_params
-from study_folder import check_resumable, load_runs, medians_at_scales, penalty_scales, quartiles, save_run, todo
+from study_folder import (check_clone, check_resumable, load_runs, medians_at_scales, penalty_scales, quartiles,
+                          run_file, save_run, todo)
 from tqdm import tqdm
 
 from rtrrl.cells import CELLS
@@ -47,6 +49,7 @@ from rtrrl.tasks import DEFAULT_TASK, TASKS
 def run_one(cell: str, seed: int, args: argparse.Namespace) -> dict:
     """Evaluate the clone, fine-tune it, evaluate the result (--shift: the evaluations "before_shifted" and
     "after" under the shift); written to OUT/runs/CELL_SEED.json."""
+    from rtrrl.checkpoint import weights_digest
     from rtrrl.stages import run_evaluate, run_finetune
     from rtrrl.train.lap_run import RunDiverged
 
@@ -59,7 +62,7 @@ def run_one(cell: str, seed: int, args: argparse.Namespace) -> dict:
             return run_evaluate(params, task, cell, seed, checkpoint=model, out=Path(folder) / f"{name}.json",
                                 shift=shift)["episodes"]
 
-        row = {"cell": cell, "seed": seed, "before": evaluation("before", checkpoint)}
+        row = {"cell": cell, "seed": seed, "clone": weights_digest(checkpoint), "before": evaluation("before", checkpoint)}
         if args.shift:
             row["before_shifted"] = evaluation("before_shifted", checkpoint, shifted)
         stage = "shift" if args.shift else "ppo" if args.algo == "ppo" else "finetune"
@@ -222,6 +225,9 @@ def main(argv=None):
               **({"noise_seed_offset": args.noise_seed_offset} if args.noise_seed_offset else {}),
               "params": params_to_dict(args.params)}
     check_resumable(args.out, recipe, defaults={"params": params_to_dict(Params())})  # older studies lack new keys
+    for cell in args.cells:
+        for seed in args.seeds:
+            check_clone(run_file(args.out, cell, seed), args.checkpoints / f"{cell}_{seed}.eqx")
     missing = todo(args.out, args.cells, args.seeds)
     with pinned_pool(args.jobs) as pool:
         futures = [pool.submit(run_one, cell, seed, args) for cell, seed in missing]

@@ -13,7 +13,8 @@ what the draws did to the weights and to the evaluation (the mode on the evaluat
         --checkpoints sweeps/studies/bayes-lrcssm-val_loss_clones_seeds234_epyc/clones \\
         --set env.track_per_seed=true --set finetune.actor_lr=2.54e-6 ... --out reports/noise_draws/NAME
 
-OUT/runs/CELL_SEED/draw_D/ are the fine-tuning runs (resumable; their checkpoints are not meant for git),
+OUT/runs/CELL_SEED/draw_D/ are the fine-tuning runs (resumable on the same recipe and clone, whose weights digest
+OUT/runs/CELL_SEED/clone.json keeps; their checkpoints are not meant for git),
 OUT/noise_draws.json and .md the result.
 """
 
@@ -27,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 from common import exit_unless_clones, pinned_pool, study_params
-from study_folder import check_resumable
+from study_folder import check_clone, check_resumable
 from tqdm import tqdm
 
 from rtrrl.cells import CELLS
@@ -152,6 +153,11 @@ def main(argv=None):
     started = time.perf_counter()
     check_resumable(args.out, {"cell": args.cell, "checkpoints": str(args.checkpoints),
                                "params": params_to_dict(args.params)})
+    for seed in args.seeds:  # each clone's draws fine-tune the clone they started with
+        record = clone_folder(args.out, args.cell, seed) / "clone.json"
+        digest = check_clone(record, args.checkpoints / f"{args.cell}_{seed}.eqx")
+        record.parent.mkdir(parents=True, exist_ok=True)
+        record.write_text(json.dumps({"clone": digest}))
     with pinned_pool(args.jobs) as pool:
         futures = {pool.submit(fine_tune_draw, args.cell, s, d, args): (s, d)
                    for s in args.seeds for d in range(args.draws)}

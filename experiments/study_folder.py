@@ -47,6 +47,20 @@ def check_resumable(out: Path, settings: dict, defaults: dict | None = None) -> 
                          + f"): choose another --out, or delete {out} to start this study again")
 
 
+def check_clone(record: Path, checkpoint: Path) -> str:
+    """The weights digest of `checkpoint` (`rtrrl.checkpoint.weights_digest`); exits naming both files if the
+    finished run `record` (JSON with the digest of its clone, "clone") fine-tuned another clone. Runs recorded
+    before digests were kept pass."""
+    from rtrrl.checkpoint import weights_digest
+
+    digest = weights_digest(checkpoint)
+    stored = json.loads(record.read_text()).get("clone", digest) if record.exists() else digest
+    if stored != digest:
+        raise SystemExit(f"{record} fine-tuned another clone than {checkpoint} holds now (weights {stored} there, "
+                         f"{digest} here): put that clone back, choose another --out, or delete {record}")
+    return digest
+
+
 def run_file(out: Path, cell: str, seed: int) -> Path:
     return out / "runs" / f"{cell}_{seed}.json"
 

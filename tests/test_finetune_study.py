@@ -21,7 +21,7 @@ sys.path.insert(0, str(ROOT / "experiments"))
 import finetune_study  # noqa: E402
 
 
-def test_the_study_fine_tunes_every_clone_writes_its_table_resumes_and_refuses_another_recipe(tmp_path, capsys):
+def test_the_study_fine_tunes_every_clone_writes_its_table_resumes_and_refuses_another_recipe_or_clone(tmp_path, capsys):
     task = TASKS["carracing"]
     spec = ModelSpec("lru", 4, action_scale(task.action_low, task.action_high), (96, 96, 3))
     for seed in (0, 1):
@@ -55,6 +55,9 @@ def test_the_study_fine_tunes_every_clone_writes_its_table_resumes_and_refuses_a
     with pytest.raises(SystemExit):
         finetune_study.main([*argv[:2], "--checkpoints", str(tmp_path / "nowhere"), *argv[4:], "--seeds", "0"])
     assert "missing lru_0.eqx" in capsys.readouterr().err
+    save_model(tmp_path / "ckpt" / "lru_0.eqx", spec, spec.build(jax.random.PRNGKey(5)))  # another clone, same name
+    with pytest.raises(SystemExit, match="lru_0.json fine-tuned another clone"):
+        finetune_study.main([*argv, "--seeds", "0", "1"])
 
 
 def test_shift_milestones_skip_the_lap_in_which_the_shift_began():

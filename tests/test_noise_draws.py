@@ -70,3 +70,6 @@ def test_draws_are_the_replicates_runs_their_changes_are_compared_and_their_mean
         noise_draws.main([*argv, "--set", "finetune.actor_lr=1e-4"])
     with pytest.raises(SystemExit):
         noise_draws.main([*argv, "--draws", "1"])
+    save_model(tmp_path / "ckpt" / "lru_0.eqx", spec, spec.build(jax.random.PRNGKey(5)))  # another clone, same name
+    with pytest.raises(SystemExit, match="clone.json fine-tuned another clone"):
+        noise_draws.main(argv)

@@ -262,14 +262,21 @@ def test_a_diverged_lap_stops_the_run_and_is_not_recorded(tmp_path):
     assert LapRun(tmp_path, laps=3, progress=False).remaining == 2  # a resumed run starts after the good lap
 
 
-def test_the_scripted_driver_stays_on_the_road_and_its_command_prints_the_returns(capsys):
-    """The demonstrator drives (a broken controller leaves the road or stands still) and says how well."""
-    from rtrrl.envs.drivers import AverageHumanDriver, drive, main
+def test_the_scripted_drivers_stay_on_the_road_the_expert_drives_better_and_the_command_prints_the_returns(capsys):
+    """The demonstrator drives (a broken controller leaves the road or stands still) and says how well; the
+    expert, the measure of what the modified reward leaves to gain, is faster and closer to the centreline."""
+    from rtrrl.envs.drivers import AverageHumanDriver, ExpertDriver, drive, main
 
-    row = drive(make_carracing(0.1), AverageHumanDriver(seed=0), track=1, frames=300)
+    env = make_carracing(0.1)
+    row, expert = (drive(env, driver, track=1, frames=300) for driver in (AverageHumanDriver(seed=0), ExpertDriver()))
     assert row["frames"] == 300 and not row["lap_finished"]
     assert row["speed"] > 30.0 and row["return_standard"] > 200.0  # ≈ 90 tiles in 6 s
+    assert expert["frames"] == 300 and expert["speed"] > row["speed"] + 5
+    penalty = lambda r: r["return_standard"] - r["return"]  # k · Σ distance from the centreline
+    assert expert["return"] > row["return"] + 50 and penalty(expert) < penalty(row)
     main(["--tracks", "1"])
+    assert "| 1 |" in capsys.readouterr().out
+    main(["--tracks", "1", "--driver", "expert"])
     assert "| 1 |" in capsys.readouterr().out
 
 

@@ -20,7 +20,8 @@ medians rose, and the paper's mean ± std after fine-tuning; then the medians re
 and per run the laps before the actor learns (the clone's samples on its fine-tuning track) beside its paired
 change, with Spearman's ρ over the runs; for --shift, per cell the
 median over seeds of the last un-shifted lap, the first and the best fully shifted lap, how many seeds recovered
-(best ≥ 90 % of the last un-shifted lap) and the evaluations, beside the paper's.
+(best ≥ 90 % of the last un-shifted lap) and the evaluations, beside the paper's. OUT/finetune_study.png plots the
+evaluations (boxes per cell) and the return per lap (median over seeds ± std).
 """
 
 from __future__ import annotations
@@ -185,6 +186,39 @@ def summarise_shift(runs: list[dict], cells: list[str]) -> tuple[dict, str]:
     return summary, "\n".join(lines)
 
 
+def figure(runs: list[dict], cells: list[str], shift: bool, title: str, path: Path):
+    """The paper's two plots of a study: the evaluation returns per cell (boxes: before and after; --shift: the
+    clone, the clone shifted, the fine-tuned actor shifted) and the sampled policy's return per lap (median over
+    seeds ± std; --shift: the first shifted lap marked). Diverged runs are left out."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from rtrrl.plots import band_plot, grouped_boxplot
+
+    done = [r for r in runs if "diverged" not in r]
+    episodes = lambda when: {c: [e["return"] for r in done if r["cell"] == c for e in r[when]] for c in cells}
+    names = (("clone", "before"), ("shifted", "before_shifted"), ("tuned", "after")) if shift else \
+        (("before", "before"), ("after", "after"))
+    fig, (boxes, laps) = plt.subplots(1, 2, figsize=(11, 3.8), width_ratios=(3, 2))
+    grouped_boxplot(boxes, cells, [(name, episodes(when)) for name, when in names])
+    boxes.tick_params(axis="x", labelsize="small")
+    boxes.set(ylabel="modified return (evaluation, mode)", title=title)
+    for cell in cells:
+        curves = [np.array([lap["return"] for lap in r["laps"]]) for r in done if r["cell"] == cell]
+        if curves:
+            band_plot(laps, curves, cell, marker=".")
+    shifted = [i for r in done for i, lap in enumerate(r["laps"]) if lap.get("steering_shifted", 0) >= lap["steps"]]
+    if shifted:
+        laps.axvline(min(shifted), color="grey", linestyle="--", label="first shifted lap")
+    laps.set(xlabel="fine-tuning lap", ylabel="return per lap (sampled)", title="Fine-tuning laps")
+    laps.legend(fontsize="small")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--cells", nargs="+", choices=sorted(CELLS), default=["ctrnn", "lru", "lrcssm"])
@@ -250,6 +284,8 @@ def main(argv=None):
     wall = time.perf_counter() - started
     (args.out / "finetune_study.json").write_text(json.dumps({**summary, "wall_seconds_this_invocation": wall}, indent=1))
     (args.out / "finetune_study.md").write_text(table + "\n")
+    figure(runs, args.cells, args.shift, f"{'shift, ' if args.shift else ''}{args.algo}: {args.out.name}",
+           args.out / "finetune_study.png")
     print(table)
     print(f"wall time {wall / 60:.1f} min ({len(missing)} runs, {args.jobs} jobs)")
 

@@ -32,6 +32,7 @@ from rtrrl.config import ConfigError, load_params  # noqa: E402
 from rtrrl.logs.laps import segment_laps  # noqa: E402
 from rtrrl.logs.reader import read_run_log  # noqa: E402
 from rtrrl.paper import CARRACING_AFTER_FINETUNING, CARRACING_SHIFT  # noqa: E402
+from rtrrl.plots import band_plot, grouped_boxplot  # noqa: E402
 from rtrrl.recovery import recovered, shift_milestones  # noqa: E402
 from rtrrl.tasks import TASKS, Task  # noqa: E402
 
@@ -75,16 +76,6 @@ def read_laps(path: Path) -> list[dict]:
     return [json.loads(line) for line in Path(path).read_text().splitlines()] if Path(path).exists() else []
 
 
-def band_plot(ax, curves: list[np.ndarray], label: str):
-    """Median over seeds with a ±std band (curves truncated to the shortest)."""
-    n = min(len(c) for c in curves)
-    data = np.stack([c[:n] for c in curves])
-    x = np.arange(n)
-    median, std = np.median(data, axis=0), data.std(axis=0)
-    ax.plot(x, median, label=label)
-    ax.fill_between(x, median - std, median + std, alpha=0.25)
-
-
 def figure_pretraining(t: Section, out: Path):
     fig, ax = plt.subplots(figsize=(5, 3.5))
     for cell in t.cells:
@@ -110,16 +101,7 @@ def eval_values(t: Section, model: str, key: str = "return") -> dict[str, list[f
 def figure_eval(t: Section, out: Path):
     before, after = eval_values(t, "pretrained"), eval_values(t, "finetuned")
     fig, ax = plt.subplots(figsize=(6, 3.5))
-    positions, data, labels = [], [], []
-    for i, cell in enumerate(t.cells):
-        for j, (name, values) in enumerate([("pre", before[cell]), ("fine", after[cell])]):
-            if values:
-                positions.append(3 * i + j)
-                data.append(values)
-                labels.append(f"{cell}\n{name}")
-    if data:
-        ax.boxplot(data, positions=positions, widths=0.7)
-        ax.set_xticks(positions, labels)
+    grouped_boxplot(ax, t.cells, [("pre", before), ("fine", after)])
     ax.set(ylabel=t.task.labels.eval_return, title=f"Before / after RTRRL fine-tuning ({t.title})")
     fig.tight_layout()
     fig.savefig(out / "eval_boxplot.png", dpi=120)

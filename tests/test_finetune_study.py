@@ -6,6 +6,7 @@ import sys
 from pathlib import Path
 
 import jax
+import matplotlib.pyplot as plt
 import numpy as np
 import pytest
 import yaml
@@ -41,6 +42,7 @@ def test_the_study_fine_tunes_every_clone_writes_its_table_resumes_and_refuses_a
         assert run["before"][0]["steps"] == 6 and run["laps"][-1]["mean_param_distance"] > 0  # the actor moved
     table = (tmp_path / "out" / "finetune_study.md").read_text()
     assert table.splitlines()[2].startswith("| lru |") and "of 2" in table and "787.8 ± 58.9" in table
+    assert plt.imread(tmp_path / "out" / "finetune_study.png").shape[:2] == (418, 1210)  # boxes and laps
     settings = json.loads((tmp_path / "out" / "settings.json").read_text())
     assert settings["params"]["finetune"]["sigma_max"] == 0.1 and settings["params"]["env"]["eval_every_lap"] is False
     with pytest.raises(SystemExit, match="other settings"):
@@ -81,6 +83,7 @@ def test_the_shift_study_evaluates_the_clone_with_and_without_the_shift_and_tabl
     assert len(run["before"]) == len(run["before_shifted"]) == len(run["after"]) == 1
     table = (tmp_path / "out" / "finetune_study.md").read_text()
     assert table.splitlines()[2].startswith("| lru |") and "of 1" in table and "-290.5 ± 433.2" in table
+    assert plt.imread(tmp_path / "out" / "finetune_study.png").shape[:2] == (418, 1210)
     with pytest.raises(SystemExit, match="other settings"):  # a shift study is not resumed as a plain one
         finetune_study.main(argv)
     with pytest.raises(SystemExit):

@@ -47,10 +47,9 @@ from rtrrl.recovery import recovered, shift_milestones
 from rtrrl.tasks import DEFAULT_TASK, TASKS
 
 
-def run_one(cell: str, seed: int, args: argparse.Namespace) -> dict:
+def run_one(cell: str, seed: int, clone: str, args: argparse.Namespace) -> dict:
     """Evaluate the clone, fine-tune it, evaluate the result (--shift: the evaluations "before_shifted" and
-    "after" under the shift); written to OUT/runs/CELL_SEED.json."""
-    from rtrrl.checkpoint import weights_digest
+    "after" under the shift), `clone` the checkpoint's weights digest; written to OUT/runs/CELL_SEED.json."""
     from rtrrl.stages import run_evaluate, run_finetune
     from rtrrl.train.lap_run import RunDiverged
 
@@ -63,7 +62,7 @@ def run_one(cell: str, seed: int, args: argparse.Namespace) -> dict:
             return run_evaluate(params, task, cell, seed, checkpoint=model, out=Path(folder) / f"{name}.json",
                                 shift=shift)["episodes"]
 
-        row = {"cell": cell, "seed": seed, "clone": weights_digest(checkpoint), "before": evaluation("before", checkpoint)}
+        row = {"cell": cell, "seed": seed, "clone": clone, "before": evaluation("before", checkpoint)}
         if args.shift:
             row["before_shifted"] = evaluation("before_shifted", checkpoint, shifted)
         stage = "shift" if args.shift else "ppo" if args.algo == "ppo" else "finetune"
@@ -259,12 +258,11 @@ def main(argv=None):
               **({"noise_seed_offset": args.noise_seed_offset} if args.noise_seed_offset else {}),
               "params": params_to_dict(args.params)}
     check_resumable(args.out, recipe, defaults={"params": params_to_dict(Params())})  # older studies lack new keys
-    for cell in args.cells:
-        for seed in args.seeds:
-            check_clone(run_file(args.out, cell, seed), args.checkpoints / f"{cell}_{seed}.eqx")
+    clones = {(cell, seed): check_clone(run_file(args.out, cell, seed), args.checkpoints / f"{cell}_{seed}.eqx")
+              for cell in args.cells for seed in args.seeds}
     missing = todo(args.out, args.cells, args.seeds)
     with pinned_pool(args.jobs) as pool:
-        futures = [pool.submit(run_one, cell, seed, args) for cell, seed in missing]
+        futures = [pool.submit(run_one, cell, seed, clones[cell, seed], args) for cell, seed in missing]
         for future in tqdm(futures, desc="fine-tuning study", unit="run"):
             r = future.result()
             after = "diverged" if "diverged" in r else ", ".join(f"{e['return']:.0f}" for e in r["after"])

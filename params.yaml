@@ -58,6 +58,7 @@ finetune:         # the paper's RTRRL table
   actor_bound: null     # kappa: overshooting-bounded SGD steps alpha/max(alpha*kappa*max(|delta|,1)*|e|_1, 1) (stream AC); null: off
   critic_bound: null
   sigma_max: null     # sigma cap of the behaviour policy while fine-tuning (RTRRL and PPO); null: the model's
+  noise_correlation: 0.0  # rho of RTRRL's AR(1) exploration noise within an episode (0: white, the paper's)
 ppo:              # the PPO baseline on the same checkpoints, laps and evaluation; gamma, lam (GAE), learning
   clip: 0.2       # rates, entropy and penalty are finetune's ("the same hyperparameters")
   epochs: 4       # passes over each lap's rollout

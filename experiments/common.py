@@ -65,6 +65,8 @@ FINETUNE_FLAGS = [
          "α/max(α·κ·max(|δ|,1)·‖e‖₁, 1) (stream AC(λ)); unset: off"),
     Flag("--critic-bound", "finetune.critic_bound", "κ of the critic's overshooting-bounded SGD; unset: off"),
     SIGMA_MAX_FLAG,
+    Flag("--noise-correlation", "finetune.noise_correlation", "ρ of RTRRL's AR(1) exploration noise within an "
+         "episode (a deviation lasts ≈ 1/(1 − ρ) steps; each sample keeps its σ); 0: white noise"),
 ]
 PPO_FLAGS = [
     Flag("--clip", "ppo.clip", "ε of the clipped probability ratio"),

@@ -11,6 +11,11 @@ Per transition (o_t, a_t, r_t, o_{t+1}), with all forward passes at the current 
     θ_A ← θ_A + α_A D(δ e_A + η_H ∇H − β_π ∇KL(π_θ ‖ π_pre) − 2β (θ_A − θ_pre))
     (h_A', J_A', z') = actor(x; h_A, J_A),   u_{t+1} ~ N(μ(z'), σ(z'))
 
+With `noise_correlation` ρ > 0 the exploration noise is AR(1) within an episode (u = μ + σ ε, ε_{t+1} =
+ρ ε_t + √(1 − ρ²) ξ): a steering deviation lasts ≈ 1/(1 − ρ) steps instead of one. Then π(u_t | h_t, u_{t−1})
+depends on z_{t−1} too, and ∇θ_A log π is the sum of the scores through both steps' traces: still the exact
+score of the episode's action sequence (tests/test_agent_traces.py against BPTT).
+
 The anchor term (β_π > 0) keeps the behaviour, not only the parameters, near the clone: π_pre is the
 pretrained actor run on the same inputs with its own recurrent state, and KL is taken per step at h_A,t.
 
@@ -76,6 +81,7 @@ class AgentConfig:
     actor_bound: float | None = None  # κ: overshooting-bounded SGD steps (`rtrrl.optim.UpdateRule.bound`)
     critic_bound: float | None = None
     sigma_max: float | None = None  # the behaviour policy's σ cap while fine-tuning (None: the model's σ_max)
+    noise_correlation: float = 0.0  # ρ of the behaviour policy's AR(1) exploration noise (0: white; `TanhGaussian._correlated`)
     max_skips: int = 10
 
     def __post_init__(self):
@@ -94,6 +100,8 @@ class AgentConfig:
         FiniteGuard(self.max_skips)  # raises for max_skips < 1
         if self.sigma_max is not None and not self.sigma_max > 0.0:
             raise ValueError(f"sigma_max must be > 0, got {self.sigma_max}")
+        if not 0.0 <= self.noise_correlation < 1.0:
+            raise ValueError(f"noise_correlation must be in [0, 1), got {self.noise_correlation}")
 
 
 class Recurrent(NamedTuple):
@@ -103,6 +111,15 @@ class Recurrent(NamedTuple):
     traces: PyTree
     x: jax.Array  # the input that produced `state` (direct output gradients need it)
     z: jax.Array  # the head output at time t
+
+
+class Previous(NamedTuple):
+    """The actor's previous step, which correlated exploration noise conditions on: its online quantities, its
+    pre-squash action, and 1.0 where it belongs to the current episode (0.0 at an episode's first step)."""
+
+    rec: Recurrent
+    u: jax.Array
+    valid: jax.Array
 
 
 class AgentState(NamedTuple):
@@ -120,6 +137,7 @@ class AgentState(NamedTuple):
     opt_actor: PyTree
     opt_critic: PyTree
     u: jax.Array  # pre-squash sample of the current action
+    previous: Previous | None  # the actor's step t − 1; None with white noise (noise_correlation 0)
     discount: jax.Array  # I (1 unless discount_accumulator)
     key: jax.Array
     step: jax.Array  # int32: updates applied so far
@@ -265,7 +283,10 @@ class Agent:
             reference_rec=blank(actor, traced=False) if self.config.anchor > 0.0 else None,
             e_actor=_zeros(actor), e_critic=_zeros(critic),
             opt_actor=self.rule_actor.init(actor), opt_critic=self.rule_critic.init(critic),
-            u=jnp.zeros(self.policy.action_size, dtype), discount=jnp.ones((), dtype), key=k_run,
+            u=jnp.zeros(self.policy.action_size, dtype),
+            previous=(Previous(blank(actor), jnp.zeros(self.policy.action_size, dtype), jnp.zeros((), dtype))
+                      if self.config.noise_correlation > 0.0 else None),
+            discount=jnp.ones((), dtype), key=k_run,
             step=i32(0), guard=GuardState.init(),
         )
 
@@ -280,10 +301,13 @@ class Agent:
         state, z = net.step(rec.state, x, reset)
         return Recurrent(state, None, x, z)
 
-    def _sample(self, s: AgentState, actor_rec: Recurrent):
+    def _sample(self, s: AgentState, actor_rec: Recurrent, previous: Previous | None = None):
+        """u_{t+1} at `actor_rec`, and the next key; with correlated noise, conditioned on `previous` (step t)."""
         key, k = jax.random.split(s.key)
-        u = self.policy.sample(k, actor_rec.z)
-        return u, key
+        if previous is None:
+            return self.policy.sample(k, actor_rec.z), key
+        rho = self.config.noise_correlation * previous.valid
+        return self.policy.sample_correlated(k, actor_rec.z, previous.rec.z, previous.u, rho), key
 
     def _action(self, u):
         a = self.policy.squash(u)
@@ -296,8 +320,9 @@ class Agent:
         reference_rec = (None if s.reference_rec is None
                          else self._advance_untraced(s.actor_pre, s.reference_rec, x, True))
         u, key = self._sample(s, actor_rec)
+        previous = None if s.previous is None else s.previous._replace(valid=jnp.zeros_like(s.previous.valid))
         s = s._replace(actor_rec=actor_rec, critic_rec=critic_rec, reference_rec=reference_rec, u=u, key=key,
-                       discount=jnp.ones_like(s.discount))
+                       previous=previous, discount=jnp.ones_like(s.discount))
         return s, self._action(u)
 
     def actor_gradients(self, s: AgentState):
@@ -311,14 +336,14 @@ class Agent:
         other dimensions is 0 (μ and s): their readout rows stay, and the cell follows the learned ones only.
         """
         rec, u = s.actor_rec, jax.lax.stop_gradient(s.u)
-        dz_logp = jax.grad(self.policy.log_prob)(rec.z, u)
-        if self.config.natural_score:
-            sigma = jax.lax.stop_gradient(self.policy.split(rec.z)[1])
-            dz_logp = dz_logp * jnp.concatenate([sigma, sigma]) ** 2
-        if self.config.learned_dims is not None:
-            learned = jnp.asarray(self.config.learned_dims, dz_logp.dtype)
-            dz_logp = dz_logp * jnp.concatenate([learned, learned])
-        g_logp = s.actor.grads(rec.state, rec.traces, rec.x, dz_logp, s.actor_feedback)
+        if s.previous is None:
+            g_logp = self._score_gradient(s, rec, jax.grad(self.policy.log_prob)(rec.z, u))
+        else:
+            # log π(u_t | h_t, step t − 1) depends on z_{t−1} too: its gradient also flows through step t − 1's traces
+            p = s.previous
+            rho = self.config.noise_correlation * p.valid
+            dz_now, dz_prev = jax.grad(self.policy.correlated_log_prob, argnums=(0, 2))(rec.z, u, p.rec.z, p.u, rho)
+            g_logp = _axpy(1.0, self._score_gradient(s, p.rec, dz_prev), self._score_gradient(s, rec, dz_now))
         c = self.config
         if c.entropy == 0.0 and c.anchor == 0.0:
             return g_logp, None
@@ -328,6 +353,17 @@ class Agent:
         if c.anchor > 0.0:
             dz_direct = dz_direct - c.anchor * jax.grad(self.policy.kl)(rec.z, s.reference_rec.z)
         return g_logp, s.actor.grads(rec.state, rec.traces, rec.x, dz_direct, s.actor_feedback)
+
+    def _score_gradient(self, s: AgentState, rec: Recurrent, dz_logp: jax.Array):
+        """∇θ_A of the score through `rec`'s traces, for ∂log π/∂z = `dz_logp` at `rec` (natural score and
+        learned dimensions applied)."""
+        if self.config.natural_score:
+            sigma = jax.lax.stop_gradient(self.policy.split(rec.z)[1])
+            dz_logp = dz_logp * jnp.concatenate([sigma, sigma]) ** 2
+        if self.config.learned_dims is not None:
+            learned = jnp.asarray(self.config.learned_dims, dz_logp.dtype)
+            dz_logp = dz_logp * jnp.concatenate([learned, learned])
+        return s.actor.grads(rec.state, rec.traces, rec.x, dz_logp, s.actor_feedback)
 
     def critic_gradient(self, s: AgentState):
         """∇θ_C v̂(h_C,t) through the critic's traces."""
@@ -417,13 +453,15 @@ class Agent:
         )
         discount = jnp.where(restart, 1.0, s.discount * c.gamma) if c.discount_accumulator else s.discount
 
+        previous_rec = s.actor_rec
         s = s._replace(
             actor=actor, critic=critic, good=good, actor_rec=actor_rec, critic_rec=critic_rec, reference_rec=reference_rec,
             e_actor=e_actor, e_critic=e_critic, opt_actor=kept.opt_actor, opt_critic=kept.opt_critic,
             discount=discount, step=s.step + ok.astype(jnp.int32), guard=guard,
         )
-        u, key = self._sample(s, actor_rec)
-        s = s._replace(u=u, key=key)
+        previous = None if s.previous is None else Previous(previous_rec, s.u, (~restart).astype(s.previous.valid.dtype))
+        u, key = self._sample(s, actor_rec, previous)
+        s = s._replace(u=u, key=key, previous=previous)
         distance = jnp.sqrt(sum(jnp.sum((a - p) ** 2) for a, p in zip(jax.tree.leaves(actor), jax.tree.leaves(s.actor_pre))))
         metrics = jnp.concatenate([
             jnp.stack([td, proposal.v_now, self.policy.entropy(s.actor_rec.z), (~ok), restore, proposal.lr_actor,

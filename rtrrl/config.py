@@ -110,6 +110,7 @@ class FinetuneConfig:
     actor_bound: float | None = _RTRRL.actor_bound  # κ: overshooting-bounded SGD steps α/max(α·κ·max(|δ|,1)·‖e‖₁, 1); None: off
     critic_bound: float | None = _RTRRL.critic_bound
     sigma_max: float | None = num(_RTRRL.sigma_max, gt=TanhGaussian.sigma_min)  # σ cap of the behaviour policy; null: the model's
+    noise_correlation: float = num(_RTRRL.noise_correlation, ge=0, le=0.999)  # ρ of RTRRL's AR(1) exploration noise; 0: white
 
     def agent_config(self, action_names: tuple[str, ...] = ()) -> AgentConfig:
         """The agent's settings; `action_names` (the task's) place `learn_actions` in the action vector."""
@@ -126,7 +127,7 @@ class FinetuneConfig:
             adam=self.adam,
             critic_adam=self.critic_adam, actor_b1=self.actor_b1, critic_init=self.critic_init, clip_norm=self.clip_norm, feedback=self.feedback,
             natural_score=self.natural_score, actor_bound=self.actor_bound, critic_bound=self.critic_bound,
-            sigma_max=self.sigma_max, learned_dims=learned,
+            sigma_max=self.sigma_max, learned_dims=learned, noise_correlation=self.noise_correlation,
         )
 
 

@@ -83,13 +83,34 @@ class TanhGaussian:
         mu, sigma = self.split(z)
         return mu + sigma * jax.random.normal(key, mu.shape, mu.dtype)
 
-    def _log_density(self, z: jax.Array, u: jax.Array) -> jax.Array:
-        """log π per action dimension, (A,)."""
+    def _correlated(self, z, z_prev, u_prev, rho):
+        """Mean and std of u_t given the previous step under AR(1) noise ε_t = ρ ε_{t−1} + √(1 − ρ²) ξ_t
+        (u = μ + σ ε, ξ ~ N(0, 1)): ε_{t−1} = (u_prev − μ_prev)/σ_prev, u_t ~ N(μ_t + ρ σ_t ε_{t−1}, (1 − ρ²) σ_t²).
+        Each u_t is still N(μ_t, σ_t) on its own; successive samples are correlated over ≈ 1/(1 − ρ) steps."""
         mu, sigma = self.split(z)
-        gauss = -0.5 * ((u - mu) / sigma) ** 2 - jnp.log(sigma) - LOG_SQRT_2PI
+        mu_prev, sigma_prev = self.split(z_prev)
+        return mu + rho * sigma * (u_prev - mu_prev) / sigma_prev, sigma * jnp.sqrt(1.0 - rho**2)
+
+    def sample_correlated(self, key: jax.Array, z, z_prev, u_prev, rho) -> jax.Array:
+        """Pre-squash sample u_t of the AR(1) noise of `_correlated` (ρ = 0: `sample`)."""
+        mean, std = self._correlated(z, z_prev, u_prev, rho)
+        return mean + std * jax.random.normal(key, mean.shape, mean.dtype)
+
+    def _squashed_density(self, u: jax.Array, mean: jax.Array, std: jax.Array) -> jax.Array:
+        """log density per action dimension, (A,), of a = m ⊙ tanh(u) for u ~ N(mean, std)."""
+        gauss = -0.5 * ((u - mean) / std) ** 2 - jnp.log(std) - LOG_SQRT_2PI
         # log(1 − tanh²u) = 2 (log 2 − u − softplus(−2u)), stable for large |u|
         log_dtanh = 2.0 * (math.log(2.0) - u - jax.nn.softplus(-2.0 * u))
-        return gauss - log_dtanh - jnp.log(jnp.asarray(self.scale, z.dtype))
+        return gauss - log_dtanh - jnp.log(jnp.asarray(self.scale, u.dtype))
+
+    def _log_density(self, z: jax.Array, u: jax.Array) -> jax.Array:
+        """log π per action dimension, (A,)."""
+        return self._squashed_density(u, *self.split(z))
+
+    def correlated_log_prob(self, z, u, z_prev, u_prev, rho) -> jax.Array:
+        """log π(squash(u_t) | h_t, previous step) under the AR(1) noise of `_correlated`, summed over action
+        dimensions; a function of both head outputs z_t and z_{t−1} (ρ = 0: `log_prob`, constant in z_{t−1})."""
+        return jnp.sum(self._squashed_density(u, *self._correlated(z, z_prev, u_prev, rho)))
 
     def log_prob(self, z: jax.Array, u: jax.Array) -> jax.Array:
         """log π(squash(u)) under the head output z, summed over action dimensions."""

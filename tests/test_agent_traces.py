@@ -25,10 +25,10 @@ def float64():
         yield
 
 
-def frozen_agent(cell, options, gamma=0.9, lam=0.8, feedback="random"):
+def frozen_agent(cell, options, gamma=0.9, lam=0.8, feedback="random", rho=0.0):
     config = AgentConfig(
         gamma=gamma, lambda_actor=lam, lambda_critic=lam * 0.9,
-        actor_lr=Schedule(0.0), critic_lr=Schedule(0.0), penalty=0.0, feedback=feedback,
+        actor_lr=Schedule(0.0), critic_lr=Schedule(0.0), penalty=0.0, feedback=feedback, noise_correlation=rho,
     )
     return Agent.create(OBS, [-1.0, 0.0], [1.0, 2.0], cell=cell, hidden_size=8, config=config, **options)
 
@@ -43,9 +43,18 @@ def unrolled(net, xs):
 
 
 def bptt_eligibility(agent, actor, critic, xs, us, lam_a, lam_c, gamma):
-    """Discounted sums of ∇ log π and ∇ v̂ over one episode of inputs xs and pre-squash actions us."""
+    """Discounted sums of ∇ log π and ∇ v̂ over one episode of inputs xs and pre-squash actions us; with
+    correlated noise, log π(u_j | x_0..x_j, u_{j−1}) through both z_j and z_{j−1} (no u_{−1} at j = 0)."""
     padded = jnp.zeros((T + 1, OBS), xs.dtype).at[: xs.shape[0]].set(xs)  # z_j ignores inputs after j
-    grad_logp = jax.jit(jax.grad(lambda net, j, u: agent.policy.log_prob(unrolled(net, padded)[j], u)))
+    rho = agent.config.noise_correlation
+    padded_us = jnp.zeros((T + 1, us.shape[1]), us.dtype).at[: us.shape[0]].set(us)
+
+    def logp(net, j, u):
+        zs = unrolled(net, padded)
+        prev = jnp.maximum(j - 1, 0)
+        return agent.policy.correlated_log_prob(zs[j], u, zs[prev], padded_us[prev], jnp.where(j > 0, rho, 0.0))
+
+    grad_logp = jax.jit(jax.grad(logp))
     grad_value = jax.jit(jax.grad(lambda net, j: unrolled(net, padded)[j, 0]))
     e_a = jax.tree.map(jnp.zeros_like, actor)
     e_c = jax.tree.map(jnp.zeros_like, critic)
@@ -61,9 +70,10 @@ def assert_trees_close(a, b, rtol=1e-8):
         assert float(jnp.linalg.norm(x - y)) / scale <= rtol, (float(jnp.linalg.norm(x - y)), scale)
 
 
+@pytest.mark.parametrize("rho", [0.0, 0.8], ids=["white", "correlated"])
 @pytest.mark.parametrize("cell,options", CELLS, ids=[c for c, _ in CELLS])
-def test_eligibility_traces_equal_discounted_bptt_gradients(cell, options):
-    agent = frozen_agent(cell, options)
+def test_eligibility_traces_equal_discounted_bptt_gradients(cell, options, rho):
+    agent = frozen_agent(cell, options, rho=rho)
     c = agent.config
     s = agent.init(jax.random.PRNGKey(0), dtype=jnp.float64)
     key_x, key_u = jax.random.split(jax.random.PRNGKey(1))

@@ -46,6 +46,7 @@ def test_the_paper_profile_and_the_smoke_profile_parse():
         ({"finetune": {"actor_lr": -1e-3}}, "finetune.actor_lr: -0.001 is below the minimum 0"),
         ({"finetune": {"lam": 1.5}}, "finetune.lam: 1.5 is above the maximum 1"),
         ({"finetune": {"sigma_max": 0.05}}, "finetune.sigma_max: 0.05 must be greater than 0.05"),
+        ({"finetune": {"noise_correlation": 1.0}}, "finetune.noise_correlation: 1.0 is above the maximum 0.999"),
         ({"ppo": {"chunk": 0}}, "ppo.chunk: 0 is below the minimum 1"),
         ({"finetune": {"laps": "ten"}}, "finetune.laps: expected int, got str 'ten'"),
         ({"pretrain": {"epoch": 3}}, "pretrain.epoch: unknown key"),

@@ -87,3 +87,26 @@ def test_a_censored_dimension_counts_the_probability_of_every_u_below_the_bound(
     density = lambda d: norm.logpdf(float(u[d]), mu[d], sigma[d]) - np.log(1 - np.tanh(float(u[d])) ** 2)
     np.testing.assert_allclose(both, norm.logcdf((0.0 - mu[0]) / sigma[0]) + density(1), rtol=1e-5)
     np.testing.assert_allclose(p.censored_log_prob(z, u, jnp.array([False, False])), p.log_prob(z, u), rtol=1e-6)
+
+
+def test_correlated_noise_keeps_each_sample_marginal_and_correlates_successive_ones():
+    """AR(1) exploration: every u_t is N(μ, σ) on its own, lag-1 correlation ρ, and the conditional density is
+    the one the samples come from (its log-likelihood beats a white-noise model of the same samples)."""
+    policy, rho = TanhGaussian((1.0, 1.0)), 0.9
+    z = jnp.array([0.3, -0.2, 0.5, -1.0])
+    mu, sigma = (np.asarray(v) for v in policy.split(z))
+
+    def body(u_prev, key):
+        u = policy.sample_correlated(key, z, z, u_prev, rho)
+        return u, (u, policy.correlated_log_prob(z, u, z, u_prev, rho) - policy.log_prob(z, u))
+
+    first = policy.sample(jax.random.PRNGKey(0), z)
+    _, (us, gain) = jax.lax.scan(body, first, jax.random.split(jax.random.PRNGKey(1), 20000))
+    eps = (np.asarray(us) - mu) / sigma
+    np.testing.assert_allclose(eps.mean(axis=0), 0.0, atol=0.15)
+    np.testing.assert_allclose(eps.std(axis=0), 1.0, atol=0.1)
+    lag1 = [np.corrcoef(eps[:-1, d], eps[1:, d])[0, 1] for d in range(2)]
+    np.testing.assert_allclose(lag1, rho, atol=0.02)
+    # per step, the AR density gains −½ log(1 − ρ²) per dimension on average: ≈ 0.83 each for ρ = 0.9
+    assert float(jnp.mean(gain)) == pytest.approx(-np.log(1 - rho**2), rel=0.1)
+    np.testing.assert_allclose(policy.correlated_log_prob(z, first, z, first, 0.0), policy.log_prob(z, first))

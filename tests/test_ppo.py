@@ -84,3 +84,12 @@ def test_both_fine_tuning_algorithms_sample_from_the_capped_behaviour_policy():
     assert PPOLaps(PPOConfig(sigma_max=0.1)).driver(spec, model, 0, None).ppo.policy.sigma_max == 0.1
     assert RTRRL(AgentConfig(sigma_max=0.1)).driver(spec, model, 0, None).agent.agent.policy.sigma_max == 0.1
     assert PPOLaps(PPOConfig()).driver(spec, model, 0, None).ppo.policy.sigma_max == spec.policy.sigma_max
+
+
+def test_correlated_exploration_noise_is_refused_for_ppo():
+    """finetune.noise_correlation is RTRRL's; PPO's ratio assumes white noise, so it stops with the key's name."""
+    from rtrrl.config import FinetuneConfig, PPOParams
+
+    with pytest.raises(ValueError, match="finetune.noise_correlation"):
+        PPOConfig.of(FinetuneConfig(noise_correlation=0.9), PPOParams())
+    assert PPOConfig.of(FinetuneConfig(), PPOParams()).sigma_max is None

@@ -67,6 +67,9 @@ class PPOConfig(PPOParams):
     def of(cls, finetune: FinetuneConfig, ppo: PPOParams) -> "PPOConfig":
         """The pipeline's PPO: params' `ppo` section with `finetune`'s shared values."""
         f = finetune
+        if f.noise_correlation > 0.0:
+            raise ValueError(f"finetune.noise_correlation ({f.noise_correlation}) is RTRRL's exploration noise; the "
+                             "PPO baseline samples white noise: set it to 0 for --algo ppo")
         return cls(**asdict(ppo), gamma=f.gamma, lam=f.lam, actor_lr=f.actor_lr, critic_lr=f.critic_lr,
                    entropy=f.entropy, penalty=f.penalty, sigma_max=f.sigma_max)
 

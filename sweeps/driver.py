@@ -57,6 +57,9 @@ def parser(description: str) -> argparse.ArgumentParser:
     p.add_argument("--storage", default=None, help="RDB URL or a .journal file; default: sweeps/results/STUDY.journal")
     p.add_argument("--workers", type=int, default=1, help="worker processes on one study")
     p.add_argument("--seeds-per-trial", type=int, default=None, help="default: all seeds of the profile")
+    p.add_argument("--draws", type=draws_count, default=1,
+                   help="noise draws per seed and trial (noise seed s + 100·d, the same in every trial; "
+                        "sweeps/objective.py): each trial costs `draws` times as much and is judged on all of them")
     p.add_argument("--cell", default="lru")
     p.add_argument("--objective", choices=OBJECTIVES, default="paired",
                    help="what a trial maximises over its seeds' evaluation episodes (sweeps/objective.py): the median "
@@ -67,6 +70,15 @@ def parser(description: str) -> argparse.ArgumentParser:
     p.add_argument("--publish-dir", type=Path, default=None,
                    help="where the study's committed files go (sweeps/publish.py); default sweeps/studies/")
     return p
+
+
+def draws_count(text: str) -> int:
+    from objective import MAX_DRAWS
+
+    value = int(text)
+    if not 1 <= value <= MAX_DRAWS:
+        raise argparse.ArgumentTypeError(f"--draws must be in 1 … {MAX_DRAWS}, got {value}")
+    return value
 
 
 def load(args):
@@ -251,9 +263,13 @@ def describe(study, kind: str, args, space: dict):
     stored = study.user_attrs.get("objective", "median" if finished_trials(study) else args.objective)
     if stored != args.objective:
         sys.exit(f"error: study {study.study_name} maximises the {stored!r} objective; resume it with --objective {stored}")
+    draws = study.user_attrs.get("draws", 1 if finished_trials(study) else args.draws)
+    if draws != args.draws:
+        sys.exit(f"error: study {study.study_name} judges each trial on {draws} noise draw(s) per seed; resume it with "
+                 f"--draws {draws}")
     for key, value in {"kind": kind, "cell": args.cell, "profile": args.profile, "space": space,
-                       "seeds_per_trial": args.seeds_per_trial, "objective": args.objective, "overrides": args.overrides,
-                       "checkpoints": str(args.checkpoints)}.items():
+                       "seeds_per_trial": args.seeds_per_trial, "draws": args.draws, "objective": args.objective,
+                       "overrides": args.overrides, "checkpoints": str(args.checkpoints)}.items():
         study.set_user_attr(key, value)
 
 
@@ -299,7 +315,7 @@ def objective_for(args, params, suggest):
     def objective(trial):
         values = suggest(trial)
         return run_trial(trial, params, values, cell=args.cell, seeds=seeds, checkpoints=args.checkpoints,
-                         group=group_of(trial.study.study_name), objective=args.objective)
+                         group=group_of(trial.study.study_name), objective=args.objective, draws=args.draws)
 
     return objective
 

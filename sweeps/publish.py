@@ -67,6 +67,7 @@ def summary(study, kind: str, cell: str, profile: str | None, space: dict) -> di
     meta = study.user_attrs
     return {"study": study.study_name, "kind": kind, "cell": cell, "profile": profile, "space": space,
             "overrides": meta.get("overrides", []), "objective": meta.get("objective", "median"),
+            "draws": meta.get("draws", 1),
             "checkpoints": meta.get("checkpoints"), "clones": meta.get("clones", {}),
             "before": {key.removeprefix("before."): value for key, value in meta.items() if key.startswith("before.")},
             "states": states, "wall_seconds": wall,

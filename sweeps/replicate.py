@@ -4,7 +4,8 @@ trial's value is one draw of that noise, and a search keeps the luckiest draws.
 
     python sweeps/replicate.py --study-name bayes-lrcssm-val_loss_clones_seeds234_epyc --top 3 --draws 2
 
-For each of the --top completed trials with the highest values and each draw d = 1 … --draws, one
+For each of the --top completed trials with the highest values and each draw d = 1 … --draws (counted after the
+draws the study's trials were judged on, `sweeps/bayes.py --draws`), one
 experiments/finetune_study.py run (printed before it starts) with the study's cell, seeds, checkpoints, profile
 and --set overrides, the trial's parameters, and the action noise of clone s from seed s + 100·d, into
 sweeps/studies/STUDY/replicates/trial_N/noise_+M/ (resumable: rerun the command). --draws 0 --offsets 0 reruns
@@ -27,12 +28,12 @@ import optuna
 import yaml
 from optuna.trial import TrialState
 
+from objective import NOISE_DRAW_OFFSET
 from publish import STUDIES
 
 from rtrrl.cli import profile_file
 
 ROOT = driver.ROOT
-NOISE_STEP = 100  # draw d runs clone s with the action noise of seed s + 100·d
 
 
 def yaml_value(value) -> str:
@@ -91,7 +92,8 @@ def main(argv=None):
     parser.add_argument("--study-name", required=True)
     parser.add_argument("--storage", default=None, help="RDB URL or a .journal file; default: sweeps/results/STUDY.journal")
     parser.add_argument("--top", type=int, default=3, help="how many of the best completed trials")
-    parser.add_argument("--draws", type=int, default=2, help="replicates per trial, noise seeds s + 100, s + 200, …")
+    parser.add_argument("--draws", type=int, default=2, help="replicates per trial, noise seeds s + 100, s + 200, … "
+                        "(after the study's own draws, sweeps/bayes.py --draws)")
     parser.add_argument("--offsets", type=int, nargs="*", default=[], help="further noise seed offsets (0: the trial's own)")
     parser.add_argument("--jobs", type=int, default=2, help="finetune_study.py's (cell, seed) runs side by side")
     parser.add_argument("--out", type=Path, default=None, help="default: sweeps/studies/STUDY/")
@@ -103,7 +105,8 @@ def main(argv=None):
     if not trials:
         sys.exit(f"error: study {args.study_name} has no completed trial")
     folder = args.out or STUDIES / args.study_name
-    offsets = [NOISE_STEP * d for d in range(1, args.draws + 1)] + args.offsets
+    judged = study.user_attrs.get("draws", 1)  # the draws the trials were judged on (noise + 0 … + 100·(judged − 1))
+    offsets = [NOISE_DRAW_OFFSET * d for d in range(judged, judged + args.draws)] + args.offsets
     rows = []
     for trial in trials:
         draws = [replicate(study, trial, offset, folder / "replicates", args.jobs) for offset in offsets]

@@ -184,7 +184,7 @@ def test_a_resumed_study_keeps_its_objective(tmp_path):
     import driver
 
     args = argparse.Namespace(cell="lru", profile=None, seeds_per_trial=1, objective="paired", checkpoints=tmp_path,
-                              overrides=[])
+                              overrides=[], draws=1)
     study = optuna.create_study(direction="maximize")
     driver.describe(study, "bayes", args, {})  # a fresh study takes the objective it is given
     assert study.user_attrs["objective"] == "paired"
@@ -193,6 +193,28 @@ def test_a_resumed_study_keeps_its_objective(tmp_path):
     with pytest.raises(SystemExit, match="--objective median"):
         driver.describe(old, "bayes", args, {})
     driver.describe(old, "bayes", argparse.Namespace(**{**vars(args), "objective": "median"}), {})
+    # and its noise draws: a study with finished trials and none recorded drew once per seed
+    with pytest.raises(SystemExit, match="--draws 1"):
+        driver.describe(old, "bayes", argparse.Namespace(**{**vars(args), "objective": "median", "draws": 2}), {})
+
+
+@pytest.mark.slow
+def test_a_trial_with_two_noise_draws_is_judged_on_both(tmp_path, checkpoints):
+    """--draws 2: each seed is fine-tuned with noise seeds s and s + 100, its laps report at their own pruning
+    steps, and the value is the paired change over both draws' episodes."""
+    journal = tmp_path / "draws.journal"
+    run_bayes(tmp_path, checkpoints, str(journal), "draws", trials=1, workers=1, extra=["--draws", "2"])
+    study = assert_complete_study(optuna.storages.JournalStorage(JournalFileBackend(str(journal))), "draws", 1)
+    trial, before = study.trials[0], study.user_attrs["before.seed0"]
+    after = trial.user_attrs["eval_returns"]
+    assert sorted(after) == ["0", "0.draw1"] and study.user_attrs["draws"] == 2
+    assert trial.value == pytest.approx(float(np.median(np.subtract(after["0"] + after["0.draw1"], before + before))))
+    steps = sorted(trial.intermediate_values)
+    first, second = [s for s in steps if s < 100], [s for s in steps if s >= 100]
+    assert first and [s - 100 for s in second] == first  # the same laps of draw 1, 100 steps on
+    assert [trial.intermediate_values[s] for s in first] != [trial.intermediate_values[s] for s in second]
+    with pytest.raises(AssertionError, match="--draws 2"):  # resuming with another count stops
+        run_bayes(tmp_path, checkpoints, str(journal), "draws", trials=2, workers=1)
 
 
 def test_missing_checkpoints_stop_the_sweep_before_any_worker_starts(tmp_path):

@@ -8,7 +8,9 @@ median of after − before, and how many episodes rose), the median |after_A −
 ended higher than A, and in how many the two changes have the same sign. Run on two replicates of one recipe
 (B made with `finetune_study.py --noise-seed-offset N`: other action noise, the same clone and track) it
 measures the noise floor: what two draws of the same recipe disagree by. Run on two recipes it says whether
-their difference is larger than that.
+their difference is larger than that. A second table says what changed in the driving: per cell and study, the
+median over the episodes of after − before in speed, standard return, distance from the centreline and the
+fraction of steps off the road.
 """
 
 from __future__ import annotations
@@ -40,6 +42,32 @@ def episode_pairs(a: list[dict], b: list[dict]) -> list[tuple[float, float, floa
                              f"({before} and {[e['return'] for e in rb['before']]}): not the same clones or tracks")
         out += [(x, ea["return"], eb["return"]) for x, ea, eb in zip(before, ra["after"], rb["after"], strict=True)]
     return out
+
+
+#: The evaluation's driving measures whose change the second table shows (`experiments/evaluate.py` per episode).
+DRIVING = {"mean_speed": "speed", "return_standard": "standard return", "mean_centre_distance": "centreline distance",
+           "off_road_fraction": "off road"}
+
+
+def driving_changes(runs: list[dict]) -> dict[str, float]:
+    """Median over the episodes of `runs` of after − before, per `DRIVING` measure."""
+    episodes = [(eb, ea) for r in runs for eb, ea in zip(r["before"], r["after"], strict=True)]
+    return {key: float(np.median([ea[key] - eb[key] for eb, ea in episodes])) for key in DRIVING}
+
+
+def driving_lines(a: list[dict], b: list[dict], cells=CELLS) -> list[str]:
+    """The second table: `driving_changes` of A and B per cell, over the (cell, seed) runs both finished."""
+    lines = ["| cell | " + " | ".join(f"{name}: A, B" for name in DRIVING.values()) + " |",
+             "|---|" + "---|" * len(DRIVING)]
+    finished = lambda runs: {(r["cell"], r["seed"]) for r in runs if "after" in r}
+    both = finished(a) & finished(b)
+    for cell in cells:
+        ca, cb = (driving_changes([r for r in runs if (r["cell"], r["seed"]) in both and r["cell"] == cell])
+                  for runs in (a, b))
+        if not any(cell == c for c, _ in both):
+            continue
+        lines.append(f"| {cell} | " + " | ".join(f"{ca[k]:+.3g}, {cb[k]:+.3g}" for k in DRIVING) + " |")
+    return lines
 
 
 def compare(a: list[dict], b: list[dict], cells=CELLS) -> tuple[dict, list[str]]:
@@ -80,6 +108,8 @@ def main(argv=None):
     summary, lines = compare(*runs)
     print(f"A: {args.a}\nB: {args.b}\n")
     print("\n".join(lines))
+    print("\nWhat changed in the driving (median over the episodes of after − before):\n")
+    print("\n".join(driving_lines(*runs)))
     if args.out:
         args.out.write_text(json.dumps({"a": str(args.a), "b": str(args.b), **summary}, indent=1))
 

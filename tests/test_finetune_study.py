@@ -202,6 +202,23 @@ def test_two_studies_are_compared_episode_by_episode_on_the_same_clones():
         compare_studies.compare(a, other)
 
 
+def test_the_comparison_says_what_changed_in_the_driving_over_the_runs_both_finished():
+    """Median over episodes of after − before per driving measure; seed 1, which A did not finish, is left out."""
+    import compare_studies
+
+    def ep(speed, standard=0.0, centre=2.0, off=0.0):
+        return {"return": 0.0, "mean_speed": speed, "return_standard": standard, "mean_centre_distance": centre,
+                "off_road_fraction": off}
+
+    a = [{"cell": "lru", "seed": 0, "before": [ep(40.0), ep(40.0)], "after": [ep(42.0, 10.0), ep(46.0, 30.0, 1.0)]},
+         {"cell": "lru", "seed": 1, "before": [ep(40.0)], "diverged": "lap 0 diverged (…)"}]
+    b = [{"cell": "lru", "seed": 0, "before": [ep(40.0), ep(40.0)], "after": [ep(38.0), ep(40.0, off=0.5)]},
+         {"cell": "lru", "seed": 1, "before": [ep(40.0)], "after": [ep(90.0, 500.0)]}]
+    assert compare_studies.driving_changes(a[:1]) == {"mean_speed": 4.0, "return_standard": 20.0,
+                                                      "mean_centre_distance": -0.5, "off_road_fraction": 0.0}
+    assert compare_studies.driving_lines(a, b)[-1] == "| lru | +4, -1 | +20, +0 | -0.5, +0 | +0, +0.25 |"
+
+
 def test_the_profile_goes_over_params_and_set_over_both(tmp_path):
     (tmp_path / "ckpt").mkdir()
     (tmp_path / "ckpt" / "lru_0.eqx").touch()  # parse_args only checks that the clone exists

@@ -165,8 +165,9 @@ def summarise_shift(runs: list[dict], cells: list[str]) -> tuple[dict, str]:
     recovered, and the evaluations (median over seeds × tracks) beside the paper's; JSON and Markdown."""
     summary, lines = {}, [
         "| cell | last un-shifted lap | first shifted lap | best shifted lap | seeds recovered | eval: clone | "
-        "clone, shifted | fine-tuned, shifted | paper: clone | paper: clone, shifted | paper: fine-tuned, shifted |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "clone, shifted | fine-tuned, shifted | paired Δ, fine-tuned vs clone, shifted (rose) | paper: clone | "
+        "paper: clone, shifted | paper: fine-tuned, shifted |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for cell in cells:
         found = [(r, m) for r in runs if r["cell"] == cell and "diverged" not in r
@@ -176,11 +177,14 @@ def summarise_shift(runs: list[dict], cells: list[str]) -> tuple[dict, str]:
         laps = {k: float(np.median([m[k] for _, m in found])) for k in found[0][1]}
         evals = {when: [e["return"] for r, _ in found for e in r[when]] for when in ("before", "before_shifted", "after")}
         rose = sum(recovered(m["initial"], m["best_after_shift"]) for _, m in found)
+        paired, paired_rose = paired_change(evals["before_shifted"], evals["after"])
         summary[cell] = {**laps, "seeds": [r["seed"] for r, _ in found], "seeds_recovered": int(rose),
-                         "per_seed": [{"seed": r["seed"], **m} for r, m in found], "evaluations": evals}
+                         "per_seed": [{"seed": r["seed"], **m} for r, m in found], "evaluations": evals,
+                         "delta_paired_shifted": paired, "episodes_improved_shifted": paired_rose}
         lines.append(f"| {cell} | {laps['initial']:.1f} | {laps['first_after_shift']:.1f} | {laps['best_after_shift']:.1f}"
                      f" | {rose} of {len(found)}{diverged_note([r for r in runs if r['cell'] == cell])} | "
-                     + " | ".join(quartiles(evals[w]) for w in evals) + " | "
+                     + " | ".join(quartiles(evals[w]) for w in evals)
+                     + f" | {paired:+.1f} ({paired_rose} of {len(evals['after'])}) | "
                      + " | ".join(f"{m:.1f} ± {sd:.1f}" for m, sd in CARRACING_SHIFT[cell]) + " |")
     return summary, "\n".join(lines)
 

@@ -83,6 +83,8 @@ def test_the_shift_study_evaluates_the_clone_with_and_without_the_shift_and_tabl
     assert len(run["before"]) == len(run["before_shifted"]) == len(run["after"]) == 1
     table = (tmp_path / "out" / "finetune_study.md").read_text()
     assert table.splitlines()[2].startswith("| lru |") and "of 1" in table and "-290.5 ± 433.2" in table
+    shifted = json.loads((tmp_path / "out" / "finetune_study.json").read_text())["lru"]  # fine-tuned vs clone, both shifted
+    assert shifted["delta_paired_shifted"] == pytest.approx(run["after"][0]["return"] - run["before_shifted"][0]["return"])
     assert plt.imread(tmp_path / "out" / "finetune_study.png").shape[:2] == (418, 1210)
     with pytest.raises(SystemExit, match="other settings"):  # a shift study is not resumed as a plain one
         finetune_study.main(argv)

@@ -109,6 +109,19 @@ def bench_cells(hidden_sizes, input_size: int, calls: int) -> list[dict]:
     return rows
 
 
+#: Agent settings timed beside the plain step: the behaviour anchor (+ the clone's forward pass) and AR(1)
+#: exploration noise (+ the score through the previous step's traces).
+VARIANT_CONFIGS = {"anchored": AgentConfig(anchor=1.0), "correlated": AgentConfig(noise_correlation=0.8)}
+
+
+def variant_latency(agent: Agent, config: AgentConfig, args, calls: int) -> dict:
+    """The latency of `agent`'s step under `config` instead of its own."""
+    variant = dataclasses.replace(agent, config=config)
+    state = variant.init(jax.random.PRNGKey(0))
+    compiled = variant.compile(state)
+    return latency(lambda b, *a: compiled.step(b, *a)[0], compiled.pack(state), *args, calls=calls)
+
+
 def bench_agent(hidden_sizes, input_size: int, calls: int, n_vmapped: int = 5) -> list[dict]:
     """The full RTRRL step (actor + critic + traces + TD(λ) + update), flat buffers, no encoder."""
     rows = []
@@ -136,19 +149,17 @@ def bench_agent(hidden_sizes, input_size: int, calls: int, n_vmapped: int = 5) -
             row[f"{n_vmapped}_vmapped"] = latency(lambda b, *a: batched.step(b, *a)[0], stacked, *batch_args,
                                                   calls=calls // 5)
             row["vmapped_over_single"] = row[f"{n_vmapped}_vmapped"]["median_ms"] / row["agent_step"]["median_ms"]
-            anchored = dataclasses.replace(agent, config=AgentConfig(anchor=1.0))  # + the clone's forward pass
-            anchored_state = anchored.init(jax.random.PRNGKey(0))
-            anchored_step = anchored.compile(anchored_state)
-            row["agent_step_anchored"] = latency(lambda b, *a: anchored_step.step(b, *a)[0],
-                                                 anchored_step.pack(anchored_state), *args, calls=calls)
-            row["anchored_over_plain"] = row["agent_step_anchored"]["median_ms"] / row["agent_step"]["median_ms"]
+            for variant, config in VARIANT_CONFIGS.items():
+                row[f"agent_step_{variant}"] = variant_latency(agent, config, args, calls)
+                row[f"{variant}_over_plain"] = row[f"agent_step_{variant}"]["median_ms"] / row["agent_step"]["median_ms"]
             rows.append(row)
             print(
                 f"{name:11s} H={H:4d}  agent step {row['agent_step']['median_ms']:.3f} ms "
                 f"(p99 {row['agent_step']['p99_ms']:.3f})   {n_vmapped} separate "
                 f"{row[f'{n_vmapped}_separate']['median_ms']:.3f} ms   {n_vmapped} vmapped "
                 f"{row[f'{n_vmapped}_vmapped']['median_ms']:.3f} ms ({row['vmapped_over_single']:.2f}× one)   "
-                f"anchored {row['agent_step_anchored']['median_ms']:.3f} ms ({row['anchored_over_plain']:.2f}×)",
+                f"anchored {row['agent_step_anchored']['median_ms']:.3f} ms ({row['anchored_over_plain']:.2f}×)   "
+                f"correlated noise {row['agent_step_correlated']['median_ms']:.3f} ms ({row['correlated_over_plain']:.2f}×)",
                 flush=True,
             )
     return rows

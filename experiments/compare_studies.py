@@ -62,10 +62,10 @@ def driving_lines(a: list[dict], b: list[dict], cells=CELLS) -> list[str]:
     finished = lambda runs: {(r["cell"], r["seed"]) for r in runs if "after" in r}
     both = finished(a) & finished(b)
     for cell in cells:
-        ca, cb = (driving_changes([r for r in runs if (r["cell"], r["seed"]) in both and r["cell"] == cell])
-                  for runs in (a, b))
         if not any(cell == c for c, _ in both):
             continue
+        ca, cb = (driving_changes([r for r in runs if (r["cell"], r["seed"]) in both and r["cell"] == cell])
+                  for runs in (a, b))
         lines.append(f"| {cell} | " + " | ".join(f"{ca[k]:+.3g}, {cb[k]:+.3g}" for k in DRIVING) + " |")
     return lines
 

@@ -200,7 +200,7 @@ stages:
 
   report:
     cmd: python reports/make_report.py
-    deps: [reports/make_report.py, reports/hyperparameters.py, reports/centreline_table.py, sweeps/studies, metrics, runs, checkpoints,
+    deps: [reports/make_report.py, reports/hyperparameters.py, reports/centreline_table.py, experiments/studies/archive, metrics, runs, checkpoints,
            data/carracing/demos, data/linetracking/demos]
     params: [cells, seeds, linetracking.cells]
     outs:

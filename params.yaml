@@ -1,5 +1,5 @@
-# The paper profile: the protocol of "Adaptive Control in Autonomous Driving via Real-Time Recurrent RL".
-# Override parts of it with a profile (experiments/profiles/*.yaml): python experiments/profile.py smoke
+# Profile paper: the paper profile (as it is), written by experiments/profile.py.
+# Change a value here or select another profile: python experiments/profile.py --help
 cells: [ctrnn, lru, lrcssm]
 seeds: [0, 1, 2, 3, 4]
 demos:            # 3 laps x 1000 frames of the scripted average-human driver
@@ -9,7 +9,7 @@ demos:            # 3 laps x 1000 frames of the scripted average-human driver
 model:
   hidden: 64
   latent: 32
-  ctrnn_rule: rflo
+  ctrnn_rule: rflo  # the CT-RNN's online gradient: rflo (approximate, the paper's) or rtrl (exact, O(H^2 Z))
 pretrain:
   epochs: 20
   lr: 0.001
@@ -18,7 +18,9 @@ pretrain:
   rec_weight: 1.0
   val_fraction: 0.1
   shift: 4          # augmentation: each training window of frames moves by up to +-4 pixels
-  keep_best: true   # keep the epoch whose mode policy drives best on selection tracks 30001-30002
+  carry_state: true # windows start from the state the actor reaches along its recording (else from zero)
+  keep_best: true   # keep the best scored epoch instead of the last ...
+  select_by: driving # ... by the mode policy's return on selection tracks 30001-30002 (or val_loss)
   select_from: 4    # (LineTracking: 2 laps on the squircle layout), scored from epoch 4, every 2 epochs
   select_every: 2
   censor: [brake]   # action dimensions whose rest at the lower bound is fitted as the event u <= 0 (censored), not the point u = 0
@@ -27,36 +29,24 @@ env:
   lap_steps: 1000
   eval_tracks: [10001, 10002, 10003]
   finetune_track: 20000
-  new_track_every_lap: false  # true: fine-tuning lap k on track finetune_track + k (else every lap on it)
   track_per_seed: false  # true: seed s fine-tunes on track finetune_track + 1000*s (a recipe judged on several tracks)
   renderer: fast     # CarRacing: fast (rtrrl.envs.fast_carracing, byte-identical frames, ~3x faster steps) or stock (gymnasium)
   tile_shaping: false  # CarRacing learners (RTRRL, PPO) add potential-based shaping of the tile reward; returns stay the env's
-  centre_shaping: false # ... and of the centreline penalty (its change per step instead of its level)
   eval_every_lap: true # fine-tuning evaluates the mode on eval_tracks after every lap: the paper's per-lap line plot
 finetune:         # the paper's RTRRL table
   laps: 10
   gamma: 0.99
   lam: 0.95
-  actor_lr: 1.0e-6
-  critic_lr: 1.0e-5
+  actor_lr: 1.0e-06
+  critic_lr: 1.0e-05
   warmup_steps: 0
   delay_steps: 0      # actor lr 0 for the first N steps (the critic learns first)
   decay: constant
   decay_steps: 10000
   entropy: 0.0
   anchor: 0.0         # beta_pi: -beta_pi grad KL(pi_theta || pi_clone) per step, the clone run on the same frames; 0: off
-  penalty: 1.0e-5
-  adam: false
-  critic_adam: null   # Adam for the critic only (true/false); null: as adam
-  actor_b1: 0.9       # Adam's beta1 for the RTRRL actor: it follows the mean direction of the last ~1/(1-beta1) steps
-  critic_init: fresh  # the critic's cell: fresh (random, the paper's) or actor (a copy of the pretrained actor's cell)
-  clip_norm: null
-  feedback: random    # CT-RNN (RFLO) output error: random (feedback alignment) or readout (its Wᵀ)
-  ctrnn_rule: null    # the CT-RNN's online rule while fine-tuning: rflo, rtrl (exact, O(H^2 Z)); null: the checkpoint's (model.ctrnn_rule)
-  natural_score: false  # actor score scaled by sigma^2 per action dimension (natural gradient for mu)
-  learn_actions: null    # RTRRL's actor learns only these action dimensions (e.g. [steer]); null: all
-  actor_bound: null     # kappa: overshooting-bounded SGD steps alpha/max(alpha*kappa*max(|delta|,1)*|e|_1, 1) (stream AC); null: off
-  critic_bound: null
+  penalty: 1.0e-05
+  adam: false         # both networks: Adam's normalisation of the ascent direction (true) or plain SGD
   sigma_max: null     # sigma cap of the behaviour policy while fine-tuning (RTRRL and PPO); null: the model's
   noise_correlation: 0.0  # rho of RTRRL's AR(1) exploration noise within an episode (0: white, the paper's)
 ppo:              # the PPO baseline on the same checkpoints, laps and evaluation; gamma, lam (GAE), learning

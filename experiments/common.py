@@ -9,7 +9,8 @@ from concurrent.futures import ProcessPoolExecutor
 from multiprocessing import get_context
 from pathlib import Path
 
-from rtrrl.cli import Flag, add_flags, add_params_arguments, params_from_args, profile_file
+from experiments.profiles import profile_file
+from rtrrl.cli import Flag, add_flags, add_params_arguments, params_from_args
 from rtrrl.runtime import exit_with_parent, pin_to_one_core
 from rtrrl.tasks import DEFAULT_TASK, TASKS
 
@@ -21,8 +22,6 @@ ENV_FLAGS = {
     "CarRacing": [PENALTY_K_FLAG, Flag("--lap-steps", "env.lap_steps", "step limit of one lap (episode)"), RENDERER_FLAG,
                   Flag("--tile-shaping", "env.tile_shaping", "learners add potential-based shaping of the tile reward "
                        "(returns and logs stay the environment's)"),
-                  Flag("--centre-shaping", "env.centre_shaping", "learners add potential-based shaping of the "
-                       "centreline penalty: Φ = −k/(1−γ)·(distance from the centreline)"),
                   Flag("--eval-every-lap", "env.eval_every_lap", "fine-tuning evaluates the mode on the evaluation "
                        "tracks after every lap (laps.jsonl: eval_returns, eval_median_return)")],
     "LineTracking": [
@@ -45,25 +44,7 @@ FINETUNE_FLAGS = [
     Flag("--decay-steps", "finetune.decay_steps"),
     Flag("--entropy", "finetune.entropy", "η_H"),
     Flag("--penalty", "finetune.penalty", "β of the parameter-change penalty"),
-    Flag("--adam", "finetune.adam", "Adam on the ascent direction instead of plain SGD"),
-    Flag("--critic-adam", "finetune.critic_adam", "Adam (or, with --no-critic-adam, SGD) for the critic only; "
-         "unset: as --adam"),
-    Flag("--actor-b1", "finetune.actor_b1", "Adam's β1 for the RTRRL actor: its steps follow the mean direction of "
-         "the last ≈ 1/(1 − β1) steps"),
-    Flag("--critic-init", "finetune.critic_init", "the critic's cell: fresh (random), or actor (a copy of the "
-         "pretrained actor's cell, readout v̂ ≡ 0)"),
-    Flag("--clip-norm", "finetune.clip_norm", "global-norm clip of the ascent direction"),
-    Flag("--feedback", "finetune.feedback", "CT-RNN (RFLO): the output error through a fixed random B (feedback "
-         "alignment) or the readout's Wᵀ"),
-    Flag("--ctrnn-rule", "finetune.ctrnn_rule", "the CT-RNN's online rule while fine-tuning: rflo or rtrl (exact, "
-         "O(H²·Z) memory); unset: the checkpoint's"),
-    Flag("--natural-score", "finetune.natural_score", "scale the actor's score ∂log π/∂(μ, s) by σ² per action "
-         "dimension (the Gaussian's natural gradient for μ); the actor lr then needs to be larger"),
-    Flag("--learn-actions", "finetune.learn_actions", "the action dimensions RTRRL's actor learns (e.g. steer); the "
-         "others' score is 0, so their readout rows keep the clone's values; unset: all"),
-    Flag("--actor-bound", "finetune.actor_bound", "κ: overshooting-bounded SGD for the actor, step "
-         "α/max(α·κ·max(|δ|,1)·‖e‖₁, 1) (stream AC(λ)); unset: off"),
-    Flag("--critic-bound", "finetune.critic_bound", "κ of the critic's overshooting-bounded SGD; unset: off"),
+    Flag("--adam", "finetune.adam", "Adam on the ascent direction of both networks instead of plain SGD"),
     SIGMA_MAX_FLAG,
     Flag("--noise-correlation", "finetune.noise_correlation", "ρ of RTRRL's AR(1) exploration noise within an "
          "episode (a deviation lasts ≈ 1/(1 − ρ) steps; each sample keeps its σ); 0: white noise"),
@@ -99,7 +80,7 @@ def exit_unless_clones(parser: argparse.ArgumentParser, checkpoints: Path, cells
     missing = [f"{c}_{s}.eqx" for c in cells for s in seeds if not (checkpoints / f"{c}_{s}.eqx").exists()]
     if missing:
         parser.exit(1, f"error: {checkpoints}: missing {', '.join(missing)}; make them with: "
-                       f"python experiments/clone_study.py\n")
+                       f"python experiments/studies/clone_study.py\n")
 
 
 def add_cores_flag(parser: argparse.ArgumentParser) -> None:

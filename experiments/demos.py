@@ -14,8 +14,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from common import EVENT_FRAME_FLAG, RENDERER_FLAG, add_groups, command_parser
-
+from experiments.common import EVENT_FRAME_FLAG, RENDERER_FLAG, add_groups, command_parser
 from rtrrl.cli import Flag, params_from_args
 from rtrrl.envs.carracing import DEMO_SEEDS
 from rtrrl.stages import run_demos

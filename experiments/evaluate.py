@@ -13,8 +13,14 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from common import ENV_FLAGS, SIGMA_MAX_FLAG, add_cores_flag, add_groups, command_parser, pin_unless_all_cores
-
+from experiments.common import (
+    ENV_FLAGS,
+    SIGMA_MAX_FLAG,
+    add_cores_flag,
+    add_groups,
+    command_parser,
+    pin_unless_all_cores,
+)
 from rtrrl.cli import Flag, params_from_args
 from rtrrl.stages import run_evaluate
 from rtrrl.tasks import TASKS

@@ -18,8 +18,15 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from common import ENV_FLAGS, FINETUNE_FLAGS, PPO_FLAGS, add_cores_flag, add_groups, command_parser, pin_unless_all_cores
-
+from experiments.common import (
+    ENV_FLAGS,
+    FINETUNE_FLAGS,
+    PPO_FLAGS,
+    add_cores_flag,
+    add_groups,
+    command_parser,
+    pin_unless_all_cores,
+)
 from rtrrl.cli import Flag, params_from_args
 from rtrrl.stages import SHIFTED, run_finetune
 from rtrrl.tasks import TASKS
@@ -27,7 +34,6 @@ from rtrrl.tasks import TASKS
 RUN_FLAGS = [
     Flag("--laps", "laps", "laps to drive"),
     Flag("--track-seed", "env.finetune_track", "CarRacing track of every lap (of lap 0 with --new-track-every-lap)"),
-    Flag("--new-track-every-lap", "env.new_track_every_lap", "CarRacing: lap k on track --track-seed + k"),
     Flag("--track-per-seed", "env.track_per_seed", "CarRacing: seed s on track --track-seed + 1000·s"),
 ]
 SHIFT_FLAGS = [

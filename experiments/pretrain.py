@@ -14,13 +14,12 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from common import RENDERER_FLAG, add_cores_flag, add_groups, command_parser, pin_unless_all_cores
-
+from experiments.common import RENDERER_FLAG, add_cores_flag, add_groups, command_parser, pin_unless_all_cores
 from rtrrl.cells import CELLS
 from rtrrl.cli import Flag, params_from_args
 from rtrrl.data.checked_npz import DemoFormatError
-from rtrrl.stages import PretrainOptions, run_pretrain
-from rtrrl.tasks import SELECT_LAYOUT, TASKS
+from rtrrl.stages import run_pretrain
+from rtrrl.tasks import TASKS
 from rtrrl.train.bc import DemosTooShort
 
 MODEL_FLAGS = [
@@ -40,40 +39,21 @@ BC_FLAGS = [
     Flag("--censor", "pretrain.censor", "action dimensions (e.g. brake; CarRacing: steer gas brake) whose "
          "demonstrated value at the environment's lower bound (a pedal at rest) is fitted as the event "
          "u ≤ atanh(low/m), a censored likelihood, instead of the point u = atanh(low/m); `--censor` alone: none"),
+    Flag("--carry-state", "pretrain.carry_state", "windows start from the state the actor reaches along its recording "
+         "(else from zero)"),
     Flag("--keep-best", "pretrain.keep_best", "keep the best scored epoch instead of the last (see --select-by)"),
+    Flag("--select-by", "pretrain.select_by", "how --keep-best scores an epoch: the mode policy's mean return on the "
+         "selection tracks 30001–30002 (CarRacing; LineTracking: 2 laps of the squircle layout), never the "
+         "evaluation's, or the validation loss"),
     Flag("--select-from", "pretrain.select_from", "score from this epoch on (1-based) ..."),
     Flag("--select-every", "pretrain.select_every", "... every N epochs, and the last epoch"),
 ]
 SELECT_FLAGS = [RENDERER_FLAG]  # of the CarRacing selection tracks
 
 
-def add_options(parser: argparse.ArgumentParser):
-    """`PretrainOptions`, the settings outside params.yaml (defaults: the dataclass's)."""
-    d = PretrainOptions()
-    g = parser.add_argument_group("behaviour cloning, outside params.yaml")
-    g.add_argument("--action-margin", type=float, default=d.action_margin,
-                   help="demonstrated a/m are clipped this far inside (−1, 1) before atanh (full steering lock)")
-    g.add_argument("--carry-state", action=argparse.BooleanOptionalAction, default=d.carry_state,
-                   help="windows start from the state reached along the recording (else from zero)")
-    g.add_argument("--select-by", choices=["driving", "val_loss"], default=d.select_by,
-                   help="with --keep-best: the mode policy's mean return on --select-tracks (CarRacing; "
-                        "LineTracking: --select-laps laps), or the validation loss")
-    g.add_argument("--select-tracks", type=int, nargs="+", default=list(d.select_tracks),
-                   help="CarRacing track seeds for the closed-loop selection (not the evaluation tracks)")
-    g.add_argument("--select-laps", type=int, default=d.select_laps,
-                   help=f"LineTracking: laps on the {SELECT_LAYOUT!r} layout (not the evaluation's) for the selection")
-
-
-def options_of(args) -> PretrainOptions:
-    return PretrainOptions(args.action_margin, args.carry_state, args.select_by, tuple(args.select_tracks),
-                           args.select_laps)
-
-
 def add_pretrain_arguments(parser: argparse.ArgumentParser) -> list:
     """The model, behaviour-cloning and selection flags (also the clone study's); returns the params flags."""
-    flags = add_groups(parser, {"model": MODEL_FLAGS, "behaviour cloning": BC_FLAGS, "selection": SELECT_FLAGS})
-    add_options(parser)
-    return flags
+    return add_groups(parser, {"model": MODEL_FLAGS, "behaviour cloning": BC_FLAGS, "selection": SELECT_FLAGS})
 
 
 def build_parser():
@@ -101,7 +81,7 @@ def main(argv=None):
     parser = build_parser()[0]
     try:
         result = run_pretrain(args.params, TASKS[args.task], args.cell, args.seed, demos=args.demos, out=args.out,
-                              history=args.history, options=options_of(args))
+                              history=args.history)
     except DemoFormatError as err:  # one line naming the file and field, exit code 1, no traceback
         parser.exit(1, f"{parser.prog}: {err}\n")
     except DemosTooShort as err:

@@ -108,8 +108,9 @@ def remove_experiments(names: list[str]):
 
 def stage_times() -> dict[str, list[float]]:
     """{stage: seconds of each finished MLflow child run} of the workspace's params.yaml."""
-    from rtrrl.tracking import stage_seconds
     from stage import group_of
+
+    from rtrrl.tracking import stage_seconds
 
     return stage_seconds(group_of(Path("params.yaml")))
 

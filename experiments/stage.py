@@ -24,13 +24,13 @@ import os
 import sys
 from pathlib import Path
 
-from common import add_cores_flag, pin_unless_all_cores
-
+from experiments.common import add_cores_flag, pin_unless_all_cores
 from rtrrl.config import ConfigError, flatten, load_params, params_to_dict
 from rtrrl.runtime import enable_compilation_cache
 from rtrrl.stages import EVALUATED, run_demos, run_evaluate, run_finetune, run_pretrain
 from rtrrl.tasks import DEFAULT_TASK, TASKS, Task
 from rtrrl.tracking import child_run
+
 
 def group_of(params_file: Path) -> str:
     return hashlib.sha256(params_file.read_bytes()).hexdigest()[:12]

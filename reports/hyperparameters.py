@@ -7,7 +7,7 @@ import json
 import shutil
 from pathlib import Path
 
-STUDIES = Path(__file__).resolve().parents[1] / "sweeps/studies"
+STUDIES = Path(__file__).resolve().parents[1] / "experiments" / "studies" / "archive"
 
 #: The paper's tables (appendix "RTRRL Algorithm Details").
 PAPER_GRID = {"actor_lr": "1e-3, 1e-4, 1e-5, 1e-6", "critic_lr": "1e-3, 1e-4, 1e-5", "entropy": "0, 1e-3, 1e-4",
@@ -23,7 +23,14 @@ OBJECTIVE_WORDS = {"median": "median evaluation return (mode, tracks × seeds)",
 
 
 def read_studies(folder: Path = STUDIES) -> list[dict]:
-    return [json.loads(path.read_text()) for path in sorted(Path(folder).glob("*/summary.json"))]
+    """The published sweep studies (their summary.json), each with the folder it is in as "folder"."""
+    return [json.loads(path.read_text()) | {"folder": str(path.parent)} for path in sorted(Path(folder).glob("*/summary.json"))]
+
+
+def _relative(folder: str) -> str:
+    """`folder` relative to the repository, where it is inside it."""
+    path, root = Path(folder).resolve(), STUDIES.parents[2]
+    return path.relative_to(root).as_posix() if path.is_relative_to(root) else str(path)
 
 
 def _fmt(value) -> str:
@@ -37,7 +44,7 @@ def _header(study: dict) -> str:
     busy = f", {study['busy_seconds'] / 3600:.1f} h with a trial running" if "busy_seconds" in study else ""
     return (f"Study `{study['study']}` ({study['cell']}, profile `{study['profile'] or 'params.yaml'}`{overrides}; {states}; "
             f"{study['wall_seconds'] / 3600:.1f} h from the first trial's start to the last one's end{busy}; "
-            f"files in `sweeps/studies/{study['study']}/`). Objective: {OBJECTIVE_WORDS[study.get('objective', 'median')]}.")
+            f"files in `{_relative(study['folder'])}/`). Objective: {OBJECTIVE_WORDS[study.get('objective', 'median')]}.")
 
 
 def grid_lines(study: dict) -> list[str]:
@@ -56,17 +63,17 @@ def grid_lines(study: dict) -> list[str]:
     return lines + ["", "Bold: the baseline (the profile's value); every other row of a point is at the baseline.", ""]
 
 
-def replicate_lines(study: dict, folder: Path = STUDIES) -> list[str]:
-    """The study's best trials run again with other action noise (`sweeps/replicate.py`), where they were."""
-    table = Path(folder) / study["study"] / "replicates.md"
+def replicate_lines(study: dict) -> list[str]:
+    """The study's best trials run again with other action noise (`experiments/studies/replicate.py`), where they were."""
+    table = Path(study["folder"]) / "replicates.md"
     if not table.exists():
         return []
-    return [f"The best trials again with other action noise (the same clones and tracks; `python sweeps/replicate.py "
+    return [f"The best trials again with other action noise (the same clones and tracks; `python experiments/studies/replicate.py "
             f"--study-name {study['study']}`), each replicate's paired change (episodes that rose):", "",
             *table.read_text().splitlines(), ""]
 
 
-def bayes_lines(study: dict, figures: Path, folder: Path = STUDIES) -> list[str]:
+def bayes_lines(study: dict, figures: Path) -> list[str]:
     best = study["best"] or {"params": {}, "value": float("nan"), "number": "—"}
     lines = [_header(study), "", "| hyperparameter | paper's range | ours | best trial |", "|---|---|---|---|"]
     for name, paper in PAPER_BAYES.items():
@@ -77,7 +84,7 @@ def bayes_lines(study: dict, figures: Path, folder: Path = STUDIES) -> list[str]
                 else ", ".join(map(_fmt, dist.get("choices", []))))
         lines.append(f"| {NAMES[name]} | {paper} | {ours} | {_fmt(best['params'].get(name, '—'))} |")
     lines += ["", f"Best: trial {best['number']}, objective {best['value']:.1f}.", ""]
-    importance = Path(folder) / study["study"] / "importance.png"
+    importance = Path(study["folder"]) / "importance.png"
     if importance.exists():
         shutil.copy(importance, figures / f"{study['study']}_importance.png")
         lines += [f"![parameter importance](sweeps/{study['study']}_importance.png)", ""]
@@ -91,7 +98,7 @@ def final_lines(finetune) -> list[str]:
     for name, paper in PAPER_FINAL.items():
         lines.append(f"| {NAMES[name]} | {_fmt(paper)} | {_fmt(getattr(finetune, name))} |")
     extra = {"adam": "Adam (the reference code's optax)", "delay_steps": "critic alone for the first steps",
-             "sigma_max": "σ cap of the behaviour policy", "actor_b1": "Adam β1 of the actor"}
+             "sigma_max": "σ cap of the behaviour policy"}
     lines += [f"| {text} | — | {_fmt(getattr(finetune, name))} |" for name, text in extra.items()]
     return lines + [""]
 
@@ -101,7 +108,7 @@ def hyperparameter_lines(finetune, figures: Path, folder: Path = STUDIES) -> lis
     studies = read_studies(folder)
     figures.mkdir(parents=True, exist_ok=True)  # a pipeline output, even before any study is published
     lines = ["## Hyperparameters", "", "Sweeps: `python sweeps/grid.py`, `python sweeps/bayes.py --trials 100` "
-             "(README, section Sweeps); each publishes its study to `sweeps/studies/`.", ""]
+             "(docs/sweeps.md); each publishes its study to `experiments/studies/archive/`.", ""]
     for kind, title, render in (("grid", "Grid search", grid_lines), ("bayes", "Bayesian sweep", None)):
         mine = [s for s in studies if s["kind"] == kind]
         lines += [f"### {title}", ""]
@@ -110,6 +117,6 @@ def hyperparameter_lines(finetune, figures: Path, folder: Path = STUDIES) -> lis
                       + "; ".join(f"{NAMES[k]} {v}" for k, v in (PAPER_GRID if kind == "grid" else PAPER_BAYES).items()),
                       ""]
         for study in mine:
-            lines += grid_lines(study) if render else bayes_lines(study, figures, folder)
-            lines += replicate_lines(study, folder)
+            lines += grid_lines(study) if render else bayes_lines(study, figures)
+            lines += replicate_lines(study)
     return lines + ["### Final configuration", ""] + final_lines(finetune)

@@ -26,6 +26,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from reports.centreline_table import centreline_lines  # noqa: E402
+from reports.hyperparameters import hyperparameter_lines  # noqa: E402
 from rtrrl.autoencoder import pooled  # noqa: E402
 from rtrrl.checkpoint import load_model  # noqa: E402
 from rtrrl.config import ConfigError, load_params  # noqa: E402
@@ -35,9 +37,6 @@ from rtrrl.paper import CARRACING_AFTER_FINETUNING, CARRACING_SHIFT  # noqa: E40
 from rtrrl.plots import band_plot, grouped_boxplot  # noqa: E402
 from rtrrl.recovery import recovered, shift_milestones  # noqa: E402
 from rtrrl.tasks import TASKS, Task  # noqa: E402
-
-from centreline_table import centreline_lines  # noqa: E402
-from hyperparameters import hyperparameter_lines  # noqa: E402
 
 
 @dataclass(frozen=True)
@@ -381,8 +380,7 @@ def markdown(p, group: str, sections: list[dict]) -> str:
     _pretraining_and_evaluation(cr, lines)
     lines += ["", "![evaluation](carracing/eval_boxplot.png)", "", *centreline_lines(cr["outputs"]), "### Fine-tuning", "",
               "Return of each fine-tuning lap (the sampled actions RTRRL learns from, on the fine-tuning track "
-              f"{p.env.finetune_track}{' + 1000·seed' if p.env.track_per_seed else ''}"
-              f"{' + k in lap k' if p.env.new_track_every_lap else ''}):", "", "![laps](carracing/finetune_laps.png)", ""]
+              f"{p.env.finetune_track}{' + 1000·seed' if p.env.track_per_seed else ''}):", "", "![laps](carracing/finetune_laps.png)", ""]
     if p.env.eval_every_lap:
         lines += ["The paper's line plot: the mode's median evaluation return over the evaluation tracks and seeds, "
                   "before fine-tuning (lap 0) and after each lap (±std):", "",

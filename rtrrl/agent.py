@@ -37,16 +37,16 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 
 from rtrrl.flat import Buffers, Flattener
 from rtrrl.guard import FiniteGuard, GuardState, all_finite
 from rtrrl.model import build_network
 from rtrrl.networks import RecurrentNet
-from rtrrl.optim import Schedule, UpdateRule
+from rtrrl.optim import Optimizer, Schedule
 from rtrrl.policy import TanhGaussian
 
 PyTree = Any
@@ -63,23 +63,11 @@ class AgentConfig:
     gamma: float = 0.99
     lambda_actor: float = 0.95
     lambda_critic: float = 0.95
-    actor_lr: Schedule = Schedule(1e-6)
-    critic_lr: Schedule = Schedule(1e-5)
+    actor_optimizer: Optimizer = Optimizer(Schedule(1e-6))
+    critic_optimizer: Optimizer = Optimizer(Schedule(1e-5))
     entropy: float = 0.0
     anchor: float = 0.0  # β_π of −β_π ∇KL(π_θ(·|h_t) ‖ π_pre(·|h_pre,t)): the pretrained actor as a behaviour anchor
     penalty: float = 1e-5
-    penalty_eps: float | None = None  # None: β‖Δθ‖²; else β·sqrt(‖Δθ‖² + ε²), the un-squared norm
-    adam: bool = False
-    critic_adam: bool | None = None  # Adam for the critic only; None: as `adam`
-    actor_b1: float = 0.9  # Adam's β1 for the actor: its steps follow the mean direction of the last ≈ 1/(1 − β1) steps
-    critic_init: str = "fresh"  # the critic's cell: "fresh" (random), or "actor": a copy of the pretrained actor's cell
-    clip_norm: float | None = None
-    feedback: str = "random"  # RFLO cells get the output error through "random" B or the "readout"'s Wᵀ
-    discount_accumulator: bool = False  # the original RTRRL code's I ← γ I on the actor's step size
-    natural_score: bool = False  # scale ∇_z log π by σ² per action dimension (see `actor_gradients`)
-    learned_dims: tuple[bool, ...] | None = None  # the action dimensions the actor learns (None: all; `actor_gradients`)
-    actor_bound: float | None = None  # κ: overshooting-bounded SGD steps (`rtrrl.optim.UpdateRule.bound`)
-    critic_bound: float | None = None
     sigma_max: float | None = None  # the behaviour policy's σ cap while fine-tuning (None: the model's σ_max)
     noise_correlation: float = 0.0  # ρ of the behaviour policy's AR(1) exploration noise (0: white; `TanhGaussian._correlated`)
     max_skips: int = 10
@@ -88,15 +76,9 @@ class AgentConfig:
         for name in ("gamma", "lambda_actor", "lambda_critic"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)}")
-        if not 0.0 <= self.actor_b1 < 1.0:
-            raise ValueError(f"actor_b1 must be in [0, 1), got {self.actor_b1}")
         for name in ("entropy", "anchor", "penalty"):
             if not getattr(self, name) >= 0.0:
                 raise ValueError(f"{name} must be ≥ 0, got {getattr(self, name)}")
-        if self.feedback not in ("random", "readout"):
-            raise ValueError(f"feedback must be 'random' or 'readout', got {self.feedback!r}")
-        if self.critic_init not in ("fresh", "actor"):
-            raise ValueError(f"critic_init must be 'fresh' or 'actor', got {self.critic_init!r}")
         FiniteGuard(self.max_skips)  # raises for max_skips < 1
         if self.sigma_max is not None and not self.sigma_max > 0.0:
             raise ValueError(f"sigma_max must be > 0, got {self.sigma_max}")
@@ -138,7 +120,6 @@ class AgentState(NamedTuple):
     opt_critic: PyTree
     u: jax.Array  # pre-squash sample of the current action
     previous: Previous | None  # the actor's step t − 1; None with white noise (noise_correlation 0)
-    discount: jax.Array  # I (1 unless discount_accumulator)
     key: jax.Array
     step: jax.Array  # int32: updates applied so far
     guard: GuardState  # skips of non-finite updates, restores of the good parameters
@@ -180,11 +161,6 @@ class Proposal(NamedTuple):
 
 def _zeros(tree):
     return jax.tree.map(jnp.zeros_like, tree)
-
-
-def _tree_l1(tree) -> jax.Array:
-    """‖tree‖₁ over all leaves."""
-    return sum(jnp.sum(jnp.abs(leaf)) for leaf in jax.tree.leaves(tree))
 
 
 def cond_or_select(pred, when_true, when_false, batch_axis: str | None = None):
@@ -237,56 +213,44 @@ class Agent:
         return STEP_METRICS + kl + tuple(f"sigma_{i}" for i in range(self.policy.action_size))
 
     @property
-    def rule_actor(self) -> UpdateRule:
-        c = self.config
-        return UpdateRule(c.actor_lr, adam=c.adam, clip_norm=c.clip_norm, bound=c.actor_bound, b1=c.actor_b1)
-
-    @property
     def guard(self) -> FiniteGuard:
         return FiniteGuard(self.config.max_skips)
 
     @property
-    def rule_critic(self) -> UpdateRule:
-        c = self.config
-        adam = c.adam if c.critic_adam is None else c.critic_adam
-        return UpdateRule(c.critic_lr, adam=adam, clip_norm=c.clip_norm, bound=c.critic_bound)
+    def optimizers(self) -> tuple[optax.GradientTransformation, optax.GradientTransformation]:
+        """The actor's and the critic's update rules (`rtrrl.optim.Optimizer.build`)."""
+        return self.config.actor_optimizer.build(), self.config.critic_optimizer.build()
 
     # -- construction -----------------------------------------------------------------------------
     def new_actor(self, key, dtype=jnp.float32) -> RecurrentNet:
         return build_network(self.cell, self.obs_size, self.hidden_size, 2 * self.policy.action_size, key,
                              self.cell_options, dtype)
 
-    def new_critic(self, key, dtype=jnp.float32, actor: RecurrentNet | None = None) -> RecurrentNet:
-        """A fresh critic; with `actor` (config `critic_init="actor"`), its cell is a copy of the actor's (the
-        features the clone drives by) and its readout starts at v̂ ≡ 0. Its own network all the same."""
-        critic = build_network(self.cell, self.obs_size, self.hidden_size, 1, key, self.cell_options, dtype)
-        if actor is None:
-            return critic
-        zero = lambda r: eqx.tree_at(lambda l: (l.weight, l.bias), r, (jnp.zeros_like(r.weight), jnp.zeros_like(r.bias)))
-        return eqx.tree_at(lambda n: (n.cell, n.readout), critic, (actor.cell, zero(critic.readout)))
+    def new_critic(self, key, dtype=jnp.float32) -> RecurrentNet:
+        """A fresh critic (the paper's: random, with v̂ read out of its own cell)."""
+        return build_network(self.cell, self.obs_size, self.hidden_size, 1, key, self.cell_options, dtype)
 
     def init(self, key, actor: RecurrentNet | None = None, dtype=jnp.float32) -> AgentState:
         """A fresh agent state; `actor` is a pretrained actor to fine-tune (θ_pre = its parameters)."""
         k_actor, k_critic, k_fa, k_fc, k_run = jax.random.split(key, 5)
         actor = actor if actor is not None else self.new_actor(k_actor, dtype)
-        critic = self.new_critic(k_critic, dtype, actor if self.config.critic_init == "actor" else None)
+        critic = self.new_critic(k_critic, dtype)
         blank = lambda net, traced=True: Recurrent(
             net.cell.init_state(), net.cell.init_traces() if traced else None, jnp.zeros(self.obs_size, dtype),
             jnp.zeros(net.out_size, dtype),
         )
         i32 = lambda v: jnp.asarray(v, jnp.int32)
-        feedback = lambda net, k: net.feedback_matrix(k) if self.config.feedback == "random" else None
         return AgentState(
             actor=actor, critic=critic, actor_pre=actor, good=(actor, critic),
-            actor_feedback=feedback(actor, k_fa), critic_feedback=feedback(critic, k_fc),
+            actor_feedback=actor.feedback_matrix(k_fa), critic_feedback=critic.feedback_matrix(k_fc),
             actor_rec=blank(actor), critic_rec=blank(critic),
             reference_rec=blank(actor, traced=False) if self.config.anchor > 0.0 else None,
             e_actor=_zeros(actor), e_critic=_zeros(critic),
-            opt_actor=self.rule_actor.init(actor), opt_critic=self.rule_critic.init(critic),
+            opt_actor=self.optimizers[0].init(actor), opt_critic=self.optimizers[1].init(critic),
             u=jnp.zeros(self.policy.action_size, dtype),
             previous=(Previous(blank(actor), jnp.zeros(self.policy.action_size, dtype), jnp.zeros((), dtype))
                       if self.config.noise_correlation > 0.0 else None),
-            discount=jnp.ones((), dtype), key=k_run,
+            key=k_run,
             step=i32(0), guard=GuardState.init(),
         )
 
@@ -322,19 +286,12 @@ class Agent:
         u, key = self._sample(s, actor_rec)
         previous = None if s.previous is None else s.previous._replace(valid=jnp.zeros_like(s.previous.valid))
         s = s._replace(actor_rec=actor_rec, critic_rec=critic_rec, reference_rec=reference_rec, u=u, key=key,
-                       previous=previous, discount=jnp.ones_like(s.discount))
+                       previous=previous)
         return s, self._action(u)
 
     def actor_gradients(self, s: AgentState):
         """(∇θ_A log π(a_t | h_A,t), ∇θ_A (η_H H_t − β_π KL_t)) through the actor's traces, u_t held constant; the
-        second is None when η_H = β_π = 0. KL_t = KL(π_θ(·|h_A,t) ‖ π_pre(·|h_pre,t)) (`TanhGaussian.kl`).
-
-        With `natural_score` the head's score ∂log π/∂z is scaled by σ² per action dimension (both the μ and
-        the s half): for μ this is the natural gradient of the Gaussian, u − μ instead of (u − μ)/σ² (its
-        Fisher information is 1/σ²), so a dimension whose σ sits at σ_min (a pedal the demonstrator never
-        pressed) no longer takes steps 1/σ² times larger than the others. With `learned_dims` the score of the
-        other dimensions is 0 (μ and s): their readout rows stay, and the cell follows the learned ones only.
-        """
+        second is None when η_H = β_π = 0. KL_t = KL(π_θ(·|h_A,t) ‖ π_pre(·|h_pre,t)) (`TanhGaussian.kl`)."""
         rec, u = s.actor_rec, jax.lax.stop_gradient(s.u)
         if s.previous is None:
             g_logp = self._score_gradient(s, rec, jax.grad(self.policy.log_prob)(rec.z, u))
@@ -354,15 +311,9 @@ class Agent:
             dz_direct = dz_direct - c.anchor * jax.grad(self.policy.kl)(rec.z, s.reference_rec.z)
         return g_logp, s.actor.grads(rec.state, rec.traces, rec.x, dz_direct, s.actor_feedback)
 
-    def _score_gradient(self, s: AgentState, rec: Recurrent, dz_logp: jax.Array):
-        """∇θ_A of the score through `rec`'s traces, for ∂log π/∂z = `dz_logp` at `rec` (natural score and
-        learned dimensions applied)."""
-        if self.config.natural_score:
-            sigma = jax.lax.stop_gradient(self.policy.split(rec.z)[1])
-            dz_logp = dz_logp * jnp.concatenate([sigma, sigma]) ** 2
-        if self.config.learned_dims is not None:
-            learned = jnp.asarray(self.config.learned_dims, dz_logp.dtype)
-            dz_logp = dz_logp * jnp.concatenate([learned, learned])
+    @staticmethod
+    def _score_gradient(s: AgentState, rec: Recurrent, dz_logp: jax.Array):
+        """∇θ_A of the score through `rec`'s traces, for ∂log π/∂z = `dz_logp` at `rec`."""
         return s.actor.grads(rec.state, rec.traces, rec.x, dz_logp, s.actor_feedback)
 
     def critic_gradient(self, s: AgentState):
@@ -371,13 +322,8 @@ class Agent:
         return s.critic.grads(rec.state, rec.traces, rec.x, jnp.ones(1, rec.z.dtype), s.critic_feedback)
 
     def penalty_gradient(self, actor: RecurrentNet, actor_pre: RecurrentNet):
-        """∇θ of β‖θ − θ_pre‖² (or β·sqrt(‖θ − θ_pre‖² + ε²))."""
-        diff = jax.tree.map(jnp.subtract, actor, actor_pre)
-        c = self.config
-        if c.penalty_eps is None:
-            return jax.tree.map(lambda d: 2.0 * c.penalty * d, diff)
-        norm = jnp.sqrt(sum(jnp.sum(d**2) for d in jax.tree.leaves(diff)) + c.penalty_eps**2)
-        return jax.tree.map(lambda d: c.penalty * d / norm, diff)
+        """∇θ of β‖θ − θ_pre‖²."""
+        return jax.tree.map(lambda a, p: 2.0 * self.config.penalty * (a - p), actor, actor_pre)
 
     # -- the step: TD update → proposal, guard, continue or restart ---------------------------------
     def td_update(self, s: AgentState, x_next, reward, terminated) -> Proposal:
@@ -392,16 +338,16 @@ class Agent:
         e_critic = _axpy(c.gamma * c.lambda_critic, s.e_critic, self.critic_gradient(s))
         # updates (ascent directions)
         d_critic = jax.tree.map(lambda e: td * e, e_critic)
-        d_actor = jax.tree.map(lambda e: s.discount * td * e, e_actor)
+        d_actor = jax.tree.map(lambda e: td * e, e_actor)
         if g_direct is not None:
             d_actor = _axpy(1.0, g_direct, d_actor)
         if c.penalty > 0.0:
             d_actor = _axpy(-1.0, self.penalty_gradient(s.actor, s.actor_pre), d_actor)
-        size = lambda e, bound: None if bound is None else jnp.maximum(jnp.abs(td), 1.0) * _tree_l1(e)
-        actor, opt_actor, lr_actor = self.rule_actor.apply(s.actor, d_actor, s.opt_actor, s.step,
-                                                           size(e_actor, c.actor_bound))
-        critic, opt_critic, _ = self.rule_critic.apply(s.critic, d_critic, s.opt_critic, s.step,
-                                                       size(e_critic, c.critic_bound))
+        rule_actor, rule_critic = self.optimizers
+        step_actor, opt_actor = rule_actor.update(d_actor, s.opt_actor, s.actor)
+        step_critic, opt_critic = rule_critic.update(d_critic, s.opt_critic, s.critic)
+        actor, critic = optax.apply_updates(s.actor, step_actor), optax.apply_updates(s.critic, step_critic)
+        lr_actor = jnp.asarray(c.actor_optimizer.schedule.optax()(s.step))
         learned = Learned(actor.project(), critic.project(), opt_actor, opt_critic, e_actor, e_critic)
         return Proposal(learned, td, v_now, lr_actor, critic_next)
 
@@ -431,7 +377,6 @@ class Agent:
 
         `batch_axis`: the vmap axis name when several agents step together (see `cond_or_select`).
         """
-        c = self.config
         done = jnp.logical_or(terminated, truncated)
         proposal = self.td_update(s, x_next, reward, terminated)
         td, new = proposal.td, proposal.learned
@@ -451,13 +396,12 @@ class Agent:
         good = jax.tree.map(
             lambda new, old: jnp.where(jnp.logical_and(done, ok), new, old), (actor, critic), s.good
         )
-        discount = jnp.where(restart, 1.0, s.discount * c.gamma) if c.discount_accumulator else s.discount
 
         previous_rec = s.actor_rec
         s = s._replace(
             actor=actor, critic=critic, good=good, actor_rec=actor_rec, critic_rec=critic_rec, reference_rec=reference_rec,
             e_actor=e_actor, e_critic=e_critic, opt_actor=kept.opt_actor, opt_critic=kept.opt_critic,
-            discount=discount, step=s.step + ok.astype(jnp.int32), guard=guard,
+            step=s.step + ok.astype(jnp.int32), guard=guard,
         )
         previous = None if s.previous is None else Previous(previous_rec, s.u, (~restart).astype(s.previous.valid.dtype))
         u, key = self._sample(s, actor_rec, previous)

@@ -184,9 +184,9 @@ def bench_linetracking(hidden: int, steps: int, cells=("ctrnn", "lru", "lrcssm")
     encoder inside the jitted step), driven by `rtrrl.train.online.run_online` (the fine-tuning code path)."""
     import tempfile
 
-    from rtrrl.model import ModelSpec
     from rtrrl.envs.line_tracking import ACTION_HIGH, ACTION_LOW, FRAME_SHAPE, LineTracking, LineTrackingConfig
     from rtrrl.logs.writer import McapRecorder
+    from rtrrl.model import ModelSpec
     from rtrrl.policy import action_scale
     from rtrrl.train.online import run_online
 
@@ -268,9 +268,9 @@ def bench_carracing_finetune(laps: int, checkpoint: Path | None) -> tuple[list[d
     import tempfile
 
     from rtrrl.checkpoint import load_model
-    from rtrrl.model import ModelSpec
     from rtrrl.config import FinetuneConfig
     from rtrrl.envs.carracing import FINETUNE_SEED, make_carracing
+    from rtrrl.model import ModelSpec
     from rtrrl.tasks import CARRACING
     from rtrrl.train.lap_run import rtrrl_finetune
 

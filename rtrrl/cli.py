@@ -19,7 +19,7 @@ from typing import Literal
 
 import yaml
 
-from rtrrl.config import ConfigError, Params, load_params, merge, parse_params, params_to_dict, read_yaml
+from rtrrl.config import ConfigError, Params, load_params, merge, params_to_dict, parse_params, read_yaml
 from rtrrl.tasks import TASKS, Task
 
 
@@ -117,20 +117,6 @@ def _nested(dotted: str, value) -> dict:
     for part in reversed(dotted.split(".")):
         out = {part: out}
     return out
-
-
-PROFILES = Path(__file__).resolve().parents[1] / "experiments" / "profiles"
-
-
-def profile_file(profile: str) -> Path:
-    """A profile's YAML: a name (experiments/profiles/NAME.yaml) or a path ending in .yaml/.yml."""
-    path = Path(profile)
-    return path if path.suffix in (".yaml", ".yml") else PROFILES / f"{profile}.yaml"
-
-
-def add_profile_argument(parser: argparse.ArgumentParser, base: str = "the paper profile (or --params)") -> None:
-    parser.add_argument("--profile", default=None,
-                        help=f"profile name (experiments/profiles/NAME.yaml) or YAML file applied over {base}")
 
 
 def params_from_args(parser: argparse.ArgumentParser, args, flags: list[Flag], task: Task,

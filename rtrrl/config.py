@@ -20,7 +20,7 @@ import yaml
 
 from rtrrl.agent import AgentConfig
 from rtrrl.cells import CELLS
-from rtrrl.optim import Schedule
+from rtrrl.optim import Optimizer, Schedule
 from rtrrl.policy import TanhGaussian
 from rtrrl.tasks import TASKS
 
@@ -60,7 +60,9 @@ class PretrainConfig:
     rec_weight: float = num(1.0, ge=0)
     val_fraction: float = num(0.1, ge=0, le=0.9)
     shift: int = num(4, ge=0)  # augmentation: ± pixels per window (frames only)
-    keep_best: bool = True  # keep the epoch whose mode policy drives best on the selection tracks / layout
+    carry_state: bool = True  # windows start from the state the actor reaches along its recording, not from zero
+    keep_best: bool = True  # keep the best scored epoch (by `select_by`) instead of the last
+    select_by: Literal["driving", "val_loss"] = "driving"  # the mode's return on the selection tracks / layout, or the validation loss
     censor: list[str] = field(default_factory=lambda: ["brake"])  # action dimensions whose rest at the lower bound is fitted as u ≤ atanh(low/m)
     select_from: int = num(4, ge=1)
     select_every: int = num(2, ge=1)
@@ -71,17 +73,16 @@ class EnvConfig:
     penalty_k: float = num(0.1, ge=0)
     lap_steps: int = num(1000, ge=1)
     eval_tracks: list[int] = field(default_factory=lambda: [10001, 10002, 10003])
-    finetune_track: int = 20000  # the track of every fine-tuning lap ...
-    new_track_every_lap: bool = False  # ... or of lap 0 only: lap k on track finetune_track + k
+    finetune_track: int = 20000  # the track of every fine-tuning lap
     track_per_seed: bool = False  # seed s fine-tunes on track finetune_track + TRACK_STRIDE·s (else every seed on one)
     renderer: Literal["fast", "stock"] = "fast"  # rtrrl's byte-identical, faster CarRacing, or gymnasium's
     tile_shaping: bool = False  # learners get potential-based shaping of the tile reward (rtrrl.envs.carracing.PotentialShaping)
-    centre_shaping: bool = False  # ... and of the centreline penalty: its change, not its level, per step
     eval_every_lap: bool = True  # fine-tuning (RTRRL, PPO) evaluates the mode on eval_tracks after every lap (the paper's line plot)
 
 
 #: The library's RTRRL defaults (the paper's fine-tuning table), the defaults of `finetune`.
 _RTRRL = AgentConfig()
+_ACTOR_LR = _RTRRL.actor_optimizer.schedule
 
 
 @dataclass(frozen=True)
@@ -89,45 +90,27 @@ class FinetuneConfig:
     laps: int = num(10, ge=1)
     gamma: float = num(_RTRRL.gamma, ge=0, le=1)
     lam: float = num(_RTRRL.lambda_actor, ge=0, le=1)  # λ of both networks' eligibility traces
-    actor_lr: float = num(_RTRRL.actor_lr.lr, ge=0)
-    critic_lr: float = num(_RTRRL.critic_lr.lr, ge=0)
-    warmup_steps: int = num(_RTRRL.actor_lr.warmup_steps, ge=0)
-    delay_steps: int = num(_RTRRL.actor_lr.delay_steps, ge=0)  # actor lr 0 for the first N steps: the critic learns first
-    decay: Literal["constant", "linear", "cosine", "exponential"] = _RTRRL.actor_lr.decay
-    decay_steps: int = num(_RTRRL.actor_lr.decay_steps, ge=1)
+    actor_lr: float = num(_ACTOR_LR.lr, ge=0)
+    critic_lr: float = num(_RTRRL.critic_optimizer.schedule.lr, ge=0)
+    warmup_steps: int = num(_ACTOR_LR.warmup_steps, ge=0)
+    delay_steps: int = num(_ACTOR_LR.delay_steps, ge=0)  # actor lr 0 for the first N steps: the critic learns first
+    decay: Literal["constant", "linear", "cosine", "exponential"] = _ACTOR_LR.decay
+    decay_steps: int = num(_ACTOR_LR.decay_steps, ge=1)
     entropy: float = num(_RTRRL.entropy, ge=0)
     anchor: float = num(_RTRRL.anchor, ge=0)  # β_π: RTRRL's actor is pulled toward the clone's action distribution (KL)
     penalty: float = num(_RTRRL.penalty, ge=0)
-    adam: bool = _RTRRL.adam
-    critic_adam: bool | None = _RTRRL.critic_adam  # None: as `adam`
-    actor_b1: float = num(_RTRRL.actor_b1, ge=0, le=0.9999)  # Adam's β1 for the actor (RTRRL)
-    critic_init: Literal["fresh", "actor"] = _RTRRL.critic_init  # the critic's cell: random, or the pretrained actor's
-    clip_norm: float | None = _RTRRL.clip_norm
-    feedback: Literal["random", "readout"] = _RTRRL.feedback  # how CT-RNN (RFLO) receives the output error
-    ctrnn_rule: Literal["rflo", "rtrl"] | None = None  # the CT-RNN's online rule while fine-tuning; null: the checkpoint's (model.ctrnn_rule)
-    natural_score: bool = _RTRRL.natural_score  # the actor's score ∂log π/∂z scaled by σ² (the Gaussian's natural gradient)
-    learn_actions: list[str] | None = None  # the action dimensions RTRRL's actor learns (e.g. [steer]); null: all
-    actor_bound: float | None = _RTRRL.actor_bound  # κ: overshooting-bounded SGD steps α/max(α·κ·max(|δ|,1)·‖e‖₁, 1); None: off
-    critic_bound: float | None = _RTRRL.critic_bound
+    adam: bool = _RTRRL.actor_optimizer.adam  # both networks: Adam's normalisation of the ascent direction, else plain SGD
     sigma_max: float | None = num(_RTRRL.sigma_max, gt=TanhGaussian.sigma_min)  # σ cap of the behaviour policy; null: the model's
     noise_correlation: float = num(_RTRRL.noise_correlation, ge=0, le=0.999)  # ρ of RTRRL's AR(1) exploration noise; 0: white
 
-    def agent_config(self, action_names: tuple[str, ...] = ()) -> AgentConfig:
-        """The agent's settings; `action_names` (the task's) place `learn_actions` in the action vector."""
-        learned = None
-        if self.learn_actions is not None:
-            if unknown := sorted(set(self.learn_actions) - set(action_names)):
-                raise ValueError(f"unknown action dimension(s) {unknown}: choose from {list(action_names)}")
-            learned = tuple(name in self.learn_actions for name in action_names)
+    def agent_config(self) -> AgentConfig:
+        """The agent's settings: one optimiser spec per network (the actor's rate on its schedule)."""
+        actor_lr = Schedule(self.actor_lr, self.warmup_steps, self.decay, self.decay_steps, delay_steps=self.delay_steps)
         return AgentConfig(
             gamma=self.gamma, lambda_actor=self.lam, lambda_critic=self.lam,
-            actor_lr=Schedule(self.actor_lr, self.warmup_steps, self.decay, self.decay_steps,
-                              delay_steps=self.delay_steps),
-            critic_lr=Schedule(self.critic_lr), entropy=self.entropy, anchor=self.anchor, penalty=self.penalty,
-            adam=self.adam,
-            critic_adam=self.critic_adam, actor_b1=self.actor_b1, critic_init=self.critic_init, clip_norm=self.clip_norm, feedback=self.feedback,
-            natural_score=self.natural_score, actor_bound=self.actor_bound, critic_bound=self.critic_bound,
-            sigma_max=self.sigma_max, learned_dims=learned, noise_correlation=self.noise_correlation,
+            actor_optimizer=Optimizer(actor_lr, self.adam), critic_optimizer=Optimizer(Schedule(self.critic_lr), self.adam),
+            entropy=self.entropy, anchor=self.anchor, penalty=self.penalty, sigma_max=self.sigma_max,
+            noise_correlation=self.noise_correlation,
         )
 
 
@@ -196,10 +179,6 @@ class Params:
                 task.censor_low(self.pretrain.censor)
             except ValueError as err:
                 raise ConfigError(f"pretrain.censor: {err} (it applies to every task: {', '.join(TASKS)})") from None
-            try:
-                self.finetune.agent_config(task.action_names)
-            except ValueError as err:
-                raise ConfigError(f"finetune.learn_actions: {err} (it applies to every task: {', '.join(TASKS)})") from None
 
 
 def _type_name(tp) -> str:

@@ -9,7 +9,7 @@ head output: the cloned or fresh policy starts near μ = 0 and the critic near v
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 
 import equinox as eqx
 import jax
@@ -96,14 +96,3 @@ class ModelSpec:
         for name in ("action_scale", "obs_shape"):
             data[name] = tuple(data[name])
         return cls(**data)
-
-
-def with_cell_options(spec: ModelSpec, model: BCModel, **options) -> tuple[ModelSpec, BCModel]:
-    """The same weights under other static cell options, e.g. the CT-RNN's online rule (pretraining's BPTT does
-    not use it, so a clone can be fine-tuned with either). Options that change the weights' shapes are refused."""
-    new = replace(spec, cell_options={**spec.cell_options, **options})
-    skeleton = new.build(jax.random.PRNGKey(0))
-    shapes = lambda tree: [(leaf.shape, leaf.dtype) for leaf in jax.tree.leaves(tree)]
-    if shapes(skeleton) != shapes(model):
-        raise ValueError(f"cell options {options} change the weights of a {spec.cell} model")
-    return new, jax.tree.unflatten(jax.tree.structure(skeleton), jax.tree.leaves(model))

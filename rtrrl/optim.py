@@ -1,13 +1,7 @@
-"""Learning-rate schedules and the parameter update rule of the RTRRL agent.
+"""Learning-rate schedules and the optimiser spec of each RTRRL network.
 
-The agent hands over an *ascent direction* d (e.g. δ·e for TD(λ)). The update is θ ← θ + α_t · D(d) with
-D the identity (plain SGD, as in the paper) or Adam's normalisation of the ascent direction (the
-reference code's choice), after optional global-norm clipping of d.
-
-With a `bound` κ (SGD only) the step size is overshooting-bounded as in stream AC(λ) (Elsayed, Vasan and
-Mahmood 2024, "Streaming deep reinforcement learning finally works"): α_t ← α_t / max(α_t·κ·size, 1) with
-size = max(|δ|, 1)·‖e‖₁, which the agent hands over. A step then changes a linear prediction by at most
-about |δ|/κ, whatever the scale of the features.
+The agent hands over an *ascent direction* d (e.g. δ·e for TD(λ)); `Optimizer.build` turns it into the
+parameter change α_t · D(d), D the identity (plain SGD, as in the paper) or Adam's normalisation.
 """
 
 from __future__ import annotations
@@ -15,8 +9,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
-import jax
-import jax.numpy as jnp
 import optax
 
 Decay = Literal["constant", "linear", "cosine", "exponential"]
@@ -66,35 +58,15 @@ class Schedule:
 
 
 @dataclass(frozen=True)
-class UpdateRule:
-    """θ ← θ + α_t · D(clip(d)); `init` gives the rule's state, `apply` one update."""
+class Optimizer:
+    """One network's update rule: θ ← θ + α_t · D(d) for an ascent direction d, with D the identity (plain SGD, as
+    in the paper) or Adam's normalisation of d (the reference code's choice), and α_t = `schedule`."""
 
     schedule: Schedule
     adam: bool = False
-    clip_norm: float | None = None
-    bound: float | None = None  # κ of the overshooting bound (SGD only)
-    b1: float = 0.9
-    b2: float = 0.999
-    eps: float = 1e-8
 
-    def __post_init__(self):
-        if self.bound is not None and (self.adam or not self.bound > 0):
-            raise ValueError(f"the step bound κ must be > 0 and applies to SGD only, got κ={self.bound}, adam={self.adam}")
-
-    def _transform(self) -> optax.GradientTransformation:
-        parts = [optax.clip_by_global_norm(self.clip_norm)] if self.clip_norm else []
-        if self.adam:
-            parts.append(optax.scale_by_adam(self.b1, self.b2, self.eps))
-        return optax.chain(*parts) if parts else optax.identity()
-
-    def init(self, params):
-        return self._transform().init(params)
-
-    def apply(self, params, direction, opt_state, step: jax.Array, size: jax.Array | None = None):
-        """Returns (new params, new rule state, the step size taken); `size` = max(|δ|, 1)·‖e‖₁ for the bound."""
-        scaled, opt_state = self._transform().update(direction, opt_state, params)
-        lr = self.schedule.optax()(step)
-        if self.bound is not None:
-            lr = lr / jnp.maximum(lr * self.bound * size, 1.0)
-        params = jax.tree.map(lambda p, d: p + (lr * d).astype(p.dtype), params, scaled)
-        return params, opt_state, jnp.asarray(lr)
+    def build(self) -> optax.GradientTransformation:
+        """The optax transformation d ↦ α_t·D(d) (add it with `optax.apply_updates`); its state counts the
+        updates, so α_t is the schedule at the number of updates applied before this one."""
+        step = optax.scale_by_schedule(self.schedule.optax())
+        return optax.chain(optax.scale_by_adam(), step) if self.adam else step

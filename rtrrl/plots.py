@@ -1,4 +1,4 @@
-"""Plots shared by the report (reports/make_report.py) and the studies (experiments/finetune_study.py): a median
+"""Plots shared by the report (reports/make_report.py) and the studies (experiments/studies/finetune_study.py): a median
 ± std band over runs, and boxplots of groups of evaluation returns side by side per cell."""
 
 from __future__ import annotations

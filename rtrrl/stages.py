@@ -9,9 +9,8 @@ output (a history, a summary, trajectories, an MCAP log) is written only when gi
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Literal
+from typing import Callable
 
 import jax
 import numpy as np
@@ -19,9 +18,8 @@ from tqdm import tqdm
 
 from rtrrl.checkpoint import load_model, save_model
 from rtrrl.config import ModelConfig, Params, params_to_dict
-from rtrrl.envs.carracing import SELECT_SEEDS
 from rtrrl.envs.wrappers import SteeringShift
-from rtrrl.model import ModelSpec, with_cell_options
+from rtrrl.model import ModelSpec
 from rtrrl.tasks import Task
 from rtrrl.train.bc import BCConfig, DemosTooShort, train_bc
 from rtrrl.train.closed_loop import closed_loop_score, evaluate
@@ -56,50 +54,37 @@ def run_demos(params: Params, task: Task, *, out: Path | None = None, **recordin
 
 
 # -- pretrain ----------------------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class PretrainOptions:
-    """Pretraining settings outside params.yaml: the demonstrated actions' margin inside the box, where windows
-    start, and how `pretrain.keep_best` scores an epoch (`driving`: the mode policy's mean return on the
-    CarRacing tracks `select_tracks`, or on `select_laps` LineTracking laps of its selection layout)."""
-
-    action_margin: float = BCConfig.action_margin
-    carry_state: bool = BCConfig.carry_state
-    select_by: Literal["driving", "val_loss"] = "driving"
-    select_tracks: tuple[int, ...] = SELECT_SEEDS
-    select_laps: int = 2
-
-
 def model_spec(model: ModelConfig, task: Task, cell: str, obs_shape) -> ModelSpec:
     options = {"rule": model.ctrnn_rule} if cell == "ctrnn" else {}
     return ModelSpec(cell, model.hidden, task.action_scale, tuple(obs_shape), latent=model.latent,
                      cell_options=options, obs_max=task.obs_max)
 
 
-def bc_config(params: Params, task: Task, options: PretrainOptions) -> BCConfig:
+def bc_config(params: Params, task: Task) -> BCConfig:
     t = params.pretrain
     return BCConfig(epochs=t.epochs, lr=t.lr, seq_len=t.seq_len, batch_size=t.batch_size,
-                    val_fraction=t.val_fraction, rec_weight=t.rec_weight, action_margin=options.action_margin,
+                    val_fraction=t.val_fraction, rec_weight=t.rec_weight,
                     keep_best=t.keep_best, select_from=t.select_from, select_every=t.select_every, shift=t.shift,
-                    carry_state=options.carry_state, censor_low=task.censor_low(t.censor))
+                    carry_state=t.carry_state, censor_low=task.censor_low(t.censor))
 
 
-def selection_score(params: Params, task: Task, options: PretrainOptions, spec: ModelSpec):
-    """(score, env to close) of the closed-loop model selection; (None, None) unless keep_best by driving."""
-    if not (params.pretrain.keep_best and options.select_by == "driving"):
+def selection_score(params: Params, task: Task, spec: ModelSpec):
+    """(score, env to close) of the closed-loop model selection (the mode's mean return on the task's selection
+    episodes, never its evaluation's); (None, None) unless `pretrain.keep_best` by `driving`."""
+    if not (params.pretrain.keep_best and params.pretrain.select_by == "driving"):
         return None, None
-    env, seeds = task.selection(params, options.select_tracks, options.select_laps)
+    env, seeds = task.selection(params)
     return closed_loop_score(env, spec.policy, seeds), env
 
 
 def run_pretrain(params: Params, task: Task, cell: str, seed: int, *, demos: Path | None = None,
-                 out: Path | None = None, history: Path | None = None,
-                 options: PretrainOptions = PretrainOptions()) -> dict:
+                 out: Path | None = None, history: Path | None = None) -> dict:
     """Behaviour cloning of (cell, seed) on the task's demonstrations; writes the checkpoint `out` (and the
     per-epoch `history`); returns {"checkpoint", "history"}. Raises `DemoFormatError`, `DemosTooShort`."""
     demos, out = Path(demos or task.outputs.demos), Path(out or task.outputs.checkpoint(cell, seed))
     episodes = task.load_demos(demos)
     spec = model_spec(params.model, task, cell, episodes[0][0].shape[1:])
-    config = bc_config(params, task, options)
+    config = bc_config(params, task)
     key_model, key_train = jax.random.split(jax.random.PRNGKey(seed))
     bar = tqdm(total=config.epochs, desc=f"pretrain {cell} seed {seed}", unit="epoch")
 
@@ -107,7 +92,7 @@ def run_pretrain(params: Params, task: Task, cell: str, seed: int, *, demos: Pat
         bar.update(1)
         bar.set_postfix(train=f"{row['train_loss']:.3f}", val=f"{row.get('val_loss', float('nan')):.3f}")
 
-    score, env = selection_score(params, task, options, spec)
+    score, env = selection_score(params, task, spec)
     try:
         model, rows = train_bc(spec.build(key_model), spec.policy, episodes, config, key=key_train,
                                on_epoch=on_epoch, score=score)
@@ -209,13 +194,11 @@ def run_finetune(params: Params, task: Task, cell: str | None, seed: int, *, sta
     checkpoint = Path(checkpoint or task.outputs.checkpoint(cell, seed))
     out = Path(out or task.outputs.run(stage, cell, seed))
     spec, model, _ = load_model(checkpoint, expect=None if cell is None else {"cell": cell})
-    if spec.cell == "ctrnn" and params.finetune.ctrnn_rule is not None:
-        spec, model = with_cell_options(spec, model, rule=params.finetune.ctrnn_rule)
     shifted = stage in SHIFTED
     laps = task.setting(params, "shift_laps" if shifted else "laps")
     shift = (task.setting(params, "shift_delta"), task.setting(params, "shift_after")) if shifted else None
     algorithm = PPOLaps(PPOConfig.of(params.finetune, params.ppo)) if stage == "ppo" else \
-        RTRRL(params.finetune.agent_config(task.action_names))
+        RTRRL(params.finetune.agent_config())
     log = log_path(out) if task.logs_mcap else None
     env = task.make_env(params, shift=shift, sun=stage == "shift_sun", log=log,
                         run=run_record(params, stage, spec.cell, seed, checkpoint))

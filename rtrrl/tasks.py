@@ -27,8 +27,9 @@ from rtrrl.policy import action_scale
 if TYPE_CHECKING:
     from rtrrl.config import Params
 
-#: LineTracking's closed-loop model selection during pretraining (evaluation and fine-tuning: params' layout).
-SELECT_LAYOUT = "squircle"
+#: LineTracking's closed-loop model selection during pretraining: laps on a layout that is not params' (evaluation
+#: and fine-tuning's).
+SELECT_LAYOUT, SELECT_LAPS = "squircle", 2
 
 
 @dataclass(frozen=True)
@@ -57,7 +58,7 @@ class Task:
     demo_options: tuple[str, ...]  # the options `record_demos` takes
     demo_metrics: tuple[str, ...]  # the numbers of a demonstration's summary row that go to MLflow
     make_env: Callable  # (params, *, shift=(δ_s, N_s) or None, sun=False, log=None, run=None) -> env
-    selection: Callable  # (params, tracks, laps) -> (env, seeds): pretraining's closed-loop model selection
+    selection: Callable  # params -> (env, seeds): pretraining's closed-loop model selection episodes
     eval_seeds: Callable  # (params, seed) -> the reset seed of each evaluation episode (None: go on)
     finetune_track: Callable  # (params, seed) -> (lap -> its reset seed), or None: the first lap from the run's seed, then go on
     evaluates_every_lap: Callable  # params -> whether fine-tuning evaluates the mode after every lap
@@ -109,8 +110,7 @@ def _carracing_env(p: "Params", *, shift=None, sun=False, log=None, run=None):
     delta, after = shift or (0.0, 0)
     return carracing.make_carracing(p.env.penalty_k, shift_delta=delta, shift_after_steps=after,
                                     max_episode_steps=p.env.lap_steps, renderer=p.env.renderer,
-                                    shaping_gamma=p.finetune.gamma, shape_tiles=p.env.tile_shaping,
-                                    shape_centre=p.env.centre_shaping)
+                                    shaping_gamma=p.finetune.gamma if p.env.tile_shaping else None)
 
 
 def _carracing_episode_row(result: dict) -> dict:
@@ -120,18 +120,15 @@ def _carracing_episode_row(result: dict) -> dict:
             "mean_centre_distance": info.get("centre_distance", 0.0) / max(result["steps"], 1)}
 
 
-#: Seed s's fine-tuning tracks start at `env.finetune_track + TRACK_STRIDE·s` with `env.track_per_seed`: even with
-#: `env.new_track_every_lap` two seeds share no track unless a run drives more than TRACK_STRIDE laps.
+#: Seed s fine-tunes on track `env.finetune_track + TRACK_STRIDE·s` with `env.track_per_seed`.
 TRACK_STRIDE = 1000
 
 
 def _carracing_lap_track(env, seed: int) -> Callable[[int], int]:
-    """Fine-tuning lap k's track for seed `seed`: t₀ = `env.finetune_track` (+ TRACK_STRIDE·seed with
-    `env.track_per_seed`), and t₀ + k with `env.new_track_every_lap`, else t₀ in every lap."""
-    first = env.finetune_track + (TRACK_STRIDE * seed if env.track_per_seed else 0)
-    if env.new_track_every_lap:
-        return lambda lap: first + lap
-    return lambda lap: first
+    """Every fine-tuning lap's track for seed `seed`: `env.finetune_track` (+ TRACK_STRIDE·seed with
+    `env.track_per_seed`)."""
+    track = env.finetune_track + (TRACK_STRIDE * seed if env.track_per_seed else 0)
+    return lambda lap: track
 
 
 def _carracing_totals(rows: list[dict]) -> dict:
@@ -145,7 +142,7 @@ CARRACING = Task(
     demo_options=("human", "first_track"),
     demo_metrics=("return", "frames"),
     make_env=_carracing_env,
-    selection=lambda p, tracks, laps: (carracing.make_carracing(renderer=p.env.renderer), list(tracks)),
+    selection=lambda p: (carracing.make_carracing(renderer=p.env.renderer), list(carracing.SELECT_SEEDS)),
     eval_seeds=lambda p, seed: list(p.env.eval_tracks),
     finetune_track=lambda p, seed: _carracing_lap_track(p.env, seed),
     evaluates_every_lap=lambda p: p.env.eval_every_lap,
@@ -203,8 +200,8 @@ LINETRACKING = Task(
     demo_options=(),
     demo_metrics=("return", "laps", "interventions"),
     make_env=_linetracking_env,
-    selection=lambda p, tracks, laps: (line_tracking.make_linetracking(LineTrackingConfig(layout=SELECT_LAYOUT)),
-                                       _laps_from_start(0, laps)),
+    selection=lambda p: (line_tracking.make_linetracking(LineTrackingConfig(layout=SELECT_LAYOUT)),
+                         _laps_from_start(0, SELECT_LAPS)),
     eval_seeds=lambda p, seed: _laps_from_start(seed, p.linetracking.eval_laps),
     finetune_track=lambda p, seed: None,
     evaluates_every_lap=lambda p: False,  # its per-lap plot is of the fine-tuning laps themselves (the paper's)

@@ -21,11 +21,10 @@ from __future__ import annotations
 
 import functools
 
-import driver
 import optuna
 
-from objective import Diverged
-
+from sweeps import driver
+from sweeps.objective import Diverged
 
 #: The search space (the paper's Bayesian table): [low, high] log-uniform, or a list of choices.
 SPACE = {

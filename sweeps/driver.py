@@ -30,7 +30,8 @@ import yaml
 from optuna.exceptions import ExperimentalWarning, UpdateFinishedTrialError
 from optuna.trial import TrialState
 
-from rtrrl.cli import add_profile_argument, add_set_argument, profile_file, with_overrides
+from experiments.profiles import add_profile_argument, profile_file
+from rtrrl.cli import add_set_argument, with_overrides
 from rtrrl.outputs import CARRACING_OUTPUTS
 
 warnings.filterwarnings("ignore", category=ExperimentalWarning)  # heartbeat and retry are experimental
@@ -47,7 +48,7 @@ RETRY = optuna.storages.RetryHeartbeatStaleTrialCallback(max_retry=MAX_RETRY)
 
 
 def parser(description: str) -> argparse.ArgumentParser:
-    from objective import OBJECTIVES
+    from sweeps.objective import OBJECTIVES
 
     p = argparse.ArgumentParser(description=description, formatter_class=argparse.RawDescriptionHelpFormatter)
     add_profile_argument(p, "params.yaml (or --params)")
@@ -68,12 +69,13 @@ def parser(description: str) -> argparse.ArgumentParser:
                    help="pretrained models, as the pipeline's pretrain stage writes them")
     p.add_argument("--best-out", type=Path, default=None, help="YAML of the best parameters (a profile)")
     p.add_argument("--publish-dir", type=Path, default=None,
-                   help="where the study's committed files go (sweeps/publish.py); default sweeps/studies/")
+                   help="where the study's committed files go (sweeps/publish.py); default experiments/studies/archive/, "
+                        "in the study's folder DATE_STUDY")
     return p
 
 
 def draws_count(text: str) -> int:
-    from objective import MAX_DRAWS
+    from sweeps.objective import MAX_DRAWS
 
     value = int(text)
     if not 1 <= value <= MAX_DRAWS:
@@ -103,8 +105,8 @@ def make_checkpoints_command(cell: str, seeds: list[int], profile: str | None, s
 
 def check_checkpoints(args, params):
     """Stop before any worker starts if a checkpoint that the trials fine-tune is missing."""
-    from objective import checkpoint_path
     from rtrrl.config import load_params
+    from sweeps.objective import checkpoint_path
 
     seeds = [s for s in trial_seeds(args, params) if not checkpoint_path(args.checkpoints, args.cell, s).exists()]
     if not seeds:
@@ -119,8 +121,8 @@ def check_checkpoints(args, params):
 
 def clone_digests(args, params) -> dict[str, str]:
     """{checkpoint file name: `weights_digest`} of the clones that the trials fine-tune."""
-    from objective import checkpoint_path
     from rtrrl.checkpoint import weights_digest
+    from sweeps.objective import checkpoint_path
 
     paths = [checkpoint_path(args.checkpoints, args.cell, seed) for seed in trial_seeds(args, params)]
     return {path.name: weights_digest(path) for path in paths}
@@ -275,12 +277,12 @@ def describe(study, kind: str, args, space: dict):
 
 def finish(study, args):
     """At a sweep's end: the best parameters (`write_best`) and the study's committed files (sweeps/publish.py)."""
-    from publish import STUDIES, publish
+    from sweeps.publish import ARCHIVE, publish, study_folder
 
     write_best(study, args.best_out)
     meta = study.user_attrs
     folder = publish(study, meta["kind"], meta["cell"], meta["profile"], meta["space"],
-                     (args.publish_dir or STUDIES) / study.study_name)
+                     study_folder(study.study_name, args.publish_dir or ARCHIVE))
     print(f"study files: {folder}/")
 
 
@@ -308,7 +310,7 @@ def worker_setup(index: int):
 
 
 def objective_for(args, params, suggest):
-    from objective import run_trial
+    from sweeps.objective import run_trial
 
     seeds = trial_seeds(args, params)
 

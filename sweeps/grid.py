@@ -15,11 +15,11 @@ from __future__ import annotations
 import functools
 import itertools
 
-import driver
 import optuna
 from optuna.trial import TrialState
 
-from objective import Diverged
+from sweeps import driver
+from sweeps.objective import Diverged
 
 DONE = (TrialState.COMPLETE, TrialState.PRUNED)
 PENDING = (TrialState.WAITING, TrialState.RUNNING)

@@ -2,7 +2,7 @@
 
 value (`OBJECTIVES`), over all evaluation episodes (tracks) of the trial's `seeds_per_trial` seeds, each
 fine-tuned `draws` times with other action noise and critic initialisation (noise seed s + 100·d, d < draws: the
-draws of `experiments/finetune_study.py --noise-seed-offset 100·d`, the same in every trial, so that trials are
+draws of `experiments/studies/finetune_study.py --noise-seed-offset 100·d`, the same in every trial, so that trials are
 compared on shared draws and one lucky draw does not pick the best trial):
 - "paired" (the default): the median over episodes of after − before, the same clone on the same track
   (`rtrrl.comparison.paired_change`). The clones of one cell differ by hundreds on a track, so the median of the

@@ -20,13 +20,24 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
+from datetime import date
 from pathlib import Path
 
-import driver
 import optuna
 from optuna.trial import TrialState
 
-STUDIES = Path(__file__).resolve().parent / "studies"
+from sweeps import driver
+
+#: Where sweeps publish: the research record, one folder per study (DATE_STUDY, the date it was first published).
+ARCHIVE = Path(__file__).resolve().parents[1] / "experiments" / "studies" / "archive"
+
+
+def study_folder(study_name: str, root: Path = ARCHIVE) -> Path:
+    """The folder of `study_name` under `root`: the one whose summary.json names it, else DATE_STUDY for today."""
+    for summary_file in sorted(Path(root).glob("*/summary.json")):
+        if json.loads(summary_file.read_text()).get("study") == study_name:
+            return summary_file.parent
+    return Path(root) / f"{date.today().isoformat()}_{study_name}"
 
 
 def trial_row(trial) -> dict:
@@ -81,9 +92,10 @@ def importance_figure(study, path: Path) -> bool:
     import matplotlib
 
     matplotlib.use("Agg")
+    import warnings
+
     import matplotlib.pyplot as plt
     from optuna.exceptions import ExperimentalWarning
-    import warnings
 
     warnings.filterwarnings("ignore", category=ExperimentalWarning)
     try:
@@ -122,8 +134,8 @@ def copy_clones(study, folder: Path):
 
 
 def publish(study, kind: str, cell: str, profile: str | None, space: dict, folder: Path | None = None) -> Path:
-    """Write the study's files into `folder` (default sweeps/studies/STUDY/); returns the folder."""
-    folder = Path(folder or STUDIES / study.study_name)
+    """Write the study's files into `folder` (default: its `study_folder`); returns the folder."""
+    folder = Path(folder or study_folder(study.study_name))
     folder.mkdir(parents=True, exist_ok=True)
     data = summary(study, kind, cell, profile, space)
     (folder / "summary.json").write_text(json.dumps(data, indent=1))
@@ -139,7 +151,8 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--study-name", required=True)
     parser.add_argument("--storage", default=None, help="RDB URL or a .journal file; default: sweeps/results/STUDY.journal")
-    parser.add_argument("--out", type=Path, default=None, help="default: sweeps/studies/STUDY/")
+    parser.add_argument("--out", type=Path, default=None,
+                        help="default: the study's folder in experiments/studies/archive/ (DATE_STUDY)")
     args = parser.parse_args(argv)
     study = optuna.load_study(study_name=args.study_name, storage=driver.storage(args.storage, args.study_name))
     meta = study.user_attrs

@@ -2,19 +2,15 @@
 
 One seed's gain is noisy (the evaluation is deterministic, but which way the last updates push decides a
 few tens of return), so the test asserts over three seeds: the mean gain is clearly positive and at most one
-seed gets worse. The budget is the study's full one (`python experiments/pendulum.py --seeds 0 1 2`); over
+seed gets worse. The budget is the study's full one (`python experiments/studies/pendulum.py --seeds 0 1 2`); over
 seeds 0–7 every gain was positive (+23 … +184).
 """
 
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from rtrrl.train.pendulum_study import PendulumStudy, clone_and_fine_tune, study_agent_config
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
 
 
 @pytest.mark.slow
@@ -29,7 +25,7 @@ def test_rtrrl_improves_a_cloned_timid_swinger():
 
 
 def test_study_command_defaults_are_the_recipe():
-    from pendulum import parse_args
+    from experiments.studies.pendulum import parse_args
 
     assert parse_args([]).config == study_agent_config(40_000)
     assert parse_args(["--steps", "30000"]).config == study_agent_config(30_000)

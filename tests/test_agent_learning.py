@@ -9,7 +9,7 @@ import pytest
 
 from rtrrl.agent import Agent, AgentConfig
 from rtrrl.envs.cue import CueRecall
-from rtrrl.optim import Schedule
+from rtrrl.optim import Optimizer, Schedule
 from rtrrl.train.online import run_online
 
 # cell -> (actor lr, critic lr, env steps, required gain of the last 10 % over the first 10 %, must beat memoryless)
@@ -26,8 +26,8 @@ def learn(cell, seed=0):
     lr_actor, lr_critic, steps, _, _ = BUDGETS[cell]
     env = CueRecall(length=8)
     config = AgentConfig(
-        gamma=0.9, lambda_actor=0.9, lambda_critic=0.9, actor_lr=Schedule(lr_actor),
-        critic_lr=Schedule(lr_critic), penalty=0.0, adam=True,
+        gamma=0.9, lambda_actor=0.9, lambda_critic=0.9, actor_optimizer=Optimizer(Schedule(lr_actor), adam=True),
+        critic_optimizer=Optimizer(Schedule(lr_critic), adam=True), penalty=0.0,
     )
     agent = Agent.create(2, env.action_space.low, env.action_space.high, cell=cell, hidden_size=32, config=config)
     state = agent.init(jax.random.PRNGKey(seed))

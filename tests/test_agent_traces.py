@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from rtrrl.agent import Agent, AgentConfig
-from rtrrl.optim import Schedule
+from rtrrl.optim import Optimizer, Schedule
 
 CELLS = [("lru", {}), ("lrcssm", {}), ("ctrnn", {"rule": "rtrl"})]
 OBS, T, RESET_AT = 3, 9, 4  # transition RESET_AT ends the first episode (truncated)
@@ -25,11 +25,10 @@ def float64():
         yield
 
 
-def frozen_agent(cell, options, gamma=0.9, lam=0.8, feedback="random", rho=0.0):
-    config = AgentConfig(
-        gamma=gamma, lambda_actor=lam, lambda_critic=lam * 0.9,
-        actor_lr=Schedule(0.0), critic_lr=Schedule(0.0), penalty=0.0, feedback=feedback, noise_correlation=rho,
-    )
+def frozen_agent(cell, options, gamma=0.9, lam=0.8, rho=0.0):
+    frozen = Optimizer(Schedule(0.0))
+    config = AgentConfig(gamma=gamma, lambda_actor=lam, lambda_critic=lam * 0.9, actor_optimizer=frozen,
+                         critic_optimizer=frozen, penalty=0.0, noise_correlation=rho)
     return Agent.create(OBS, [-1.0, 0.0], [1.0, 2.0], cell=cell, hidden_size=8, config=config, **options)
 
 
@@ -109,19 +108,3 @@ def test_td_error_bootstraps_on_truncation_but_not_on_termination():
                                             (True, False, 0.5 - v0)]:
         _, _, m = agent.step(s, x1, 0.5, jnp.bool_(terminated), jnp.bool_(truncated), x_new)
         np.testing.assert_allclose(float(m[0]), expected, rtol=1e-10)
-
-
-@pytest.mark.parametrize("feedback,exact", [("readout", True), ("random", False)])
-def test_rflo_with_readout_feedback_is_exact_on_the_first_step(feedback, exact):
-    """From the fixed initial state RFLO's truncation drops nothing: with Wᵀ as feedback the first actor
-    gradient is BPTT's; with the random B of feedback alignment it is not."""
-    agent = frozen_agent("ctrnn", {"rule": "rflo"}, feedback=feedback)
-    s = agent.init(jax.random.PRNGKey(3), dtype=jnp.float64)
-    x0 = jnp.linspace(-1.0, 1.0, OBS)
-    s, _ = agent.begin(s, x0)
-    u = jnp.array([0.3, -0.4])
-    got, _ = agent.actor_gradients(s._replace(u=u))
-    want = jax.grad(lambda net: agent.policy.log_prob(unrolled(net, x0[None])[0], u))(s.actor)
-    leaves = lambda tree: jax.tree.leaves(tree.cell)
-    close = [np.allclose(g, w, rtol=1e-8, atol=1e-12) for g, w in zip(leaves(got), leaves(want), strict=True)]
-    assert all(close) if exact else not all(close)

@@ -4,12 +4,18 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 import pytest
 
 from rtrrl.agent import STEP_METRICS, Agent, AgentConfig
-from rtrrl.optim import Schedule
+from rtrrl.optim import Optimizer, Schedule
 
 F = jnp.bool_(False)
+
+
+def rates(actor: float, critic: float, adam: bool = False) -> dict:
+    """AgentConfig's optimiser specs at constant rates."""
+    return {"actor_optimizer": Optimizer(Schedule(actor), adam), "critic_optimizer": Optimizer(Schedule(critic), adam)}
 
 
 def make(config, cell="lru", obs=3):
@@ -33,7 +39,7 @@ def test_penalty_gradient_is_the_gradient_of_the_squared_distance():
 
 
 def test_penalty_alone_pulls_the_actor_back_to_its_start():
-    config = AgentConfig(actor_lr=Schedule(0.5), critic_lr=Schedule(0.0), penalty=0.5, gamma=0.0)
+    config = AgentConfig(**rates(0.5, 0.0), penalty=0.5, gamma=0.0)
     agent, s = make(config)
     s = s._replace(actor=jax.tree.map(lambda p: p + 0.2, s.actor))
     reward = float(s.critic_rec.z[0])  # δ = r − v̂ = 0: only the penalty acts
@@ -45,7 +51,7 @@ def test_penalty_alone_pulls_the_actor_back_to_its_start():
 
 
 def test_step_metrics_report_the_distance_from_the_clone_and_sigma():
-    config = AgentConfig(actor_lr=Schedule(1e-2), critic_lr=Schedule(1e-2), penalty=0.0)
+    config = AgentConfig(**rates(1e-2, 1e-2), penalty=0.0)
     agent, s = make(config)
     assert agent.metric_names == STEP_METRICS + ("sigma_0", "sigma_1")
     for t in range(3):
@@ -68,44 +74,8 @@ def test_episode_log_compares_the_first_value_with_the_discounted_return():
     assert summary["mean_abs_td_error"] == 0.5 and summary["mean_value"] == pytest.approx(22.0 / 3)
 
 
-def test_the_natural_score_is_u_minus_mu_for_the_mean():
-    """∂log π/∂μ = (u − μ)/σ²; scaled by σ² (the Gaussian's Fisher information is 1/σ²) it is u − μ, and the
-    s half is scaled by σ² too. The readout bias receives ∂log π/∂z itself."""
-    agent, s = make(AgentConfig())
-    natural, _ = make(AgentConfig(natural_score=True))
-    plain_grad, _ = agent.actor_gradients(s)
-    natural_grad, _ = natural.actor_gradients(s)
-    mu, sigma = agent.policy.split(s.actor_rec.z)
-    np.testing.assert_allclose(natural_grad.readout.bias[:2], s.u - mu, rtol=1e-5, atol=1e-7)
-    np.testing.assert_allclose(plain_grad.readout.bias[:2], (s.u - mu) / sigma**2, rtol=1e-5)
-    np.testing.assert_allclose(natural_grad.readout.bias[2:], plain_grad.readout.bias[2:] * sigma**2, rtol=1e-5)
-
-
-def test_learned_dims_zero_the_score_of_the_other_action_dimensions():
-    """With learned_dims (steer only of 2), the unlearned dimension's readout row (μ and s) gets no gradient, the
-    learned one gets the plain score, and the cell's gradient is the learned dimension's share alone."""
-    agent, s = make(AgentConfig())
-    masked, _ = make(AgentConfig(learned_dims=(True, False)))
-    plain, _ = agent.actor_gradients(s)
-    steer_only, _ = masked.actor_gradients(s)
-    for row in (0, 2):  # μ and s of the learned dimension
-        np.testing.assert_allclose(steer_only.readout.weight[row], plain.readout.weight[row], rtol=1e-6)
-    for row in (1, 3):  # μ and s of the other one
-        assert not np.any(np.asarray(steer_only.readout.weight[row])) and steer_only.readout.bias[row] == 0.0
-    assert not np.allclose(flat_params(steer_only.cell), flat_params(plain.cell))
-
-
-def test_learn_actions_names_dimensions_of_every_task():
-    from rtrrl.config import ConfigError, FinetuneConfig, Params
-
-    assert FinetuneConfig(learn_actions=["steer"]).agent_config(("steer", "gas", "brake")).learned_dims == (
-        True, False, False)
-    with pytest.raises(ConfigError, match="finetune.learn_actions: unknown action dimension"):
-        Params(finetune=FinetuneConfig(learn_actions=["gas"]))  # LineTracking calls it throttle
-
-
 def test_entropy_bonus_increases_entropy():
-    config = AgentConfig(actor_lr=Schedule(1e-2), critic_lr=Schedule(0.0), penalty=0.0, entropy=1.0, gamma=0.0)
+    config = AgentConfig(**rates(1e-2, 0.0), penalty=0.0, entropy=1.0, gamma=0.0)
     agent, s = make(config)
     rec = s.actor_rec
     reward = float(s.critic_rec.z[0])
@@ -126,24 +96,23 @@ def test_warmup_and_decay_schedules():
         Schedule(-1.0)
 
 
-def test_the_actors_adam_follows_the_mean_direction_of_its_last_steps():
-    """actor_b1 is Adam's β1 for the actor only: its steps are optax.adam's with that β1 (ascending, so on the
-    negated direction), here on a direction that flips sign every step."""
-    import optax
-
-    directions = [jnp.array([1.0, -2.0]) * (-1.0) ** t for t in range(50)]
-    for b1 in (0.9, 0.999):
-        agent, _ = make(AgentConfig(adam=True, actor_b1=b1, actor_lr=Schedule(1e-3)))
-        rule, reference = agent.rule_actor, optax.adam(1e-3, b1=b1, b2=0.999, eps=1e-8)
-        ours, state, ref, ref_state = jnp.zeros(2), rule.init(jnp.zeros(2)), jnp.zeros(2), reference.init(jnp.zeros(2))
-        for t, d in enumerate(directions):
-            ours, state, _ = rule.apply(ours, d, state, jnp.asarray(t))
-            update, ref_state = reference.update(-d, ref_state, ref)
-            ref = optax.apply_updates(ref, update)
-        np.testing.assert_allclose(ours, ref, rtol=1e-5, atol=1e-9)
-        assert agent.rule_critic.b1 == 0.9  # the critic keeps Adam's default
-    with pytest.raises(ValueError, match="actor_b1"):
-        AgentConfig(actor_b1=1.0)
+@pytest.mark.parametrize("adam", [False, True])
+def test_each_networks_optimizer_ascends_as_optax_descends_the_negated_direction(adam):
+    """`Optimizer.build` is an optax transformation of the ascent direction: plain SGD adds α_t·d, Adam adds
+    what optax.adam takes for the gradient −d, and α_t follows the schedule (here a 2-step delay)."""
+    directions = [jnp.array([1.0, -2.0]) * (-1.0) ** t for t in range(20)]
+    rule = Optimizer(Schedule(1e-3, delay_steps=2), adam).build()
+    reference = optax.chain(optax.scale_by_adam() if adam else optax.identity(),
+                            optax.scale_by_schedule(lambda t: jnp.where(t < 2, 0.0, -1e-3)))
+    ours, state, ref, ref_state = jnp.zeros(2), rule.init(jnp.zeros(2)), jnp.zeros(2), reference.init(jnp.zeros(2))
+    for d in directions:
+        update, state = rule.update(d, state, ours)
+        ours = optax.apply_updates(ours, update)
+        ref_update, ref_state = reference.update(-d, ref_state, ref)
+        ref = optax.apply_updates(ref, ref_update)
+    np.testing.assert_allclose(ours, ref, rtol=1e-6, atol=1e-12)
+    if not adam:
+        np.testing.assert_allclose(ours, 1e-3 * sum(directions[2:]), rtol=1e-6)
 
 
 def test_agent_config_rejects_out_of_range_values():
@@ -154,7 +123,7 @@ def test_agent_config_rejects_out_of_range_values():
 
 
 def test_non_finite_steps_are_skipped_then_parameters_restored():
-    agent, s = make(AgentConfig(actor_lr=Schedule(1e-3), critic_lr=Schedule(1e-3), max_skips=3))
+    agent, s = make(AgentConfig(**rates(1e-3, 1e-3), max_skips=3))
     good_actor = flat_params(s.actor)
     step = jax.jit(agent.step)
     x = jnp.ones(3)
@@ -176,7 +145,7 @@ def test_non_finite_steps_are_skipped_then_parameters_restored():
 
 @pytest.mark.parametrize("net", ["actor_rec", "critic_rec"])
 def test_a_non_finite_state_restarts_both_networks_with_the_parameters_unchanged(net):
-    agent, s = make(AgentConfig(actor_lr=Schedule(1e-3), critic_lr=Schedule(1e-3)))
+    agent, s = make(AgentConfig(**rates(1e-3, 1e-3)))
     rec = getattr(s, net)
     s = s._replace(**{net: rec._replace(state=jax.tree.map(lambda a: jnp.full_like(a, jnp.inf), rec.state))})
     x, x_start = jnp.ones(3), -jnp.ones(3)
@@ -193,7 +162,7 @@ def test_a_non_finite_state_restarts_both_networks_with_the_parameters_unchanged
 
 
 def test_a_restore_restarts_the_networks_with_the_restored_parameters():
-    agent, s = make(AgentConfig(actor_lr=Schedule(1e-3), critic_lr=Schedule(1e-3), max_skips=2))
+    agent, s = make(AgentConfig(**rates(1e-3, 1e-3), max_skips=2))
     good = s.critic
     huge = eqx.tree_at(lambda n: n.readout.weight, good, jnp.full_like(good.readout.weight, 3e38))  # finite, overflows z
     s = s._replace(critic=huge)
@@ -211,7 +180,7 @@ def test_a_restore_restarts_the_networks_with_the_restored_parameters():
 
 @pytest.mark.parametrize("cell", ["ctrnn", "lru", "lrcssm"])
 def test_flat_compiled_step_matches_the_pytree_step(cell):
-    agent, s = make(AgentConfig(actor_lr=Schedule(1e-3), critic_lr=Schedule(1e-3), adam=True), cell=cell)
+    agent, s = make(AgentConfig(**rates(1e-3, 1e-3, adam=True)), cell=cell)
     compiled = agent.compile(s)
     buffers = compiled.pack(s)
     x = jnp.linspace(-1, 1, 3)
@@ -224,7 +193,7 @@ def test_flat_compiled_step_matches_the_pytree_step(cell):
 
 
 def test_vmapped_agents_step_like_separate_agents_with_episode_ends_in_some():
-    config = AgentConfig(actor_lr=Schedule(1e-3), critic_lr=Schedule(1e-3), adam=True)
+    config = AgentConfig(**rates(1e-3, 1e-3, adam=True))
     agent = Agent.create(3, [-1.0, 0.0], [1.0, 1.0], cell="lru", hidden_size=8, config=config)
     states = [agent.init(jax.random.PRNGKey(i)) for i in range(3)]
     single, batched = agent.compile(states[0]), agent.compile(states[0], vmapped=True)
@@ -248,31 +217,6 @@ def test_vmapped_agents_step_like_separate_agents_with_episode_ends_in_some():
                                    rtol=1e-5, atol=1e-6)
 
 
-def test_the_overshooting_bound_lets_td_learn_at_a_rate_that_makes_plain_sgd_diverge():
-    """Reward 1 per step of a constant observation, γ 0.9: v = 10. At α 1 plain SGD overshoots (skipped
-    non-finite steps, or a value far off); bounded by κ = 2 the step shrinks to α/max(α·κ·max(|δ|,1)·‖e‖₁, 1)
-    and the critic learns v."""
-
-    def run(bound):
-        config = AgentConfig(gamma=0.9, lambda_critic=0.8, actor_lr=Schedule(0.0), critic_lr=Schedule(1.0),
-                             penalty=0.0, critic_bound=bound)
-        agent, s = make(config)
-        step = jax.jit(agent.step)
-        for _ in range(300):
-            s, _, m = step(s, jnp.ones(3), 1.0, F, F, jnp.ones(3))
-        return s.skips_total, float(m[STEP_METRICS.index("value")])
-
-    skips, value = run(None)
-    assert skips > 0 or not abs(value - 10.0) < 1.0, (skips, value)
-    skips, value = run(2.0)
-    assert skips == 0 and value == pytest.approx(10.0, abs=0.5)
-
-
-def test_the_bound_is_for_sgd_only():
-    with pytest.raises(ValueError, match="SGD only"):
-        make(AgentConfig(adam=True, actor_bound=2.0))[0].rule_actor
-
-
 def test_sigma_max_caps_the_behaviour_policy_that_samples_and_learns():
     """With `sigma_max` the agent samples, scores and reports σ ≤ the cap; without it the head's σ is larger."""
     free, s_free = make(AgentConfig())
@@ -290,27 +234,6 @@ def test_sigma_max_caps_the_behaviour_policy_that_samples_and_learns():
         AgentConfig(sigma_max=0.0)
 
 
-def test_a_critic_started_from_the_actor_has_its_cell_and_values_zero_until_it_learns():
-    """critic_init="actor": the critic's cell is a copy of the pretrained actor's (its own parameters from then
-    on) and its readout is 0, so v̂ ≡ 0 on the first step; "fresh" keeps a random cell."""
-    pretrained = make(AgentConfig())[1].actor
-    for init, same in (("actor", True), ("fresh", False)):
-        agent = Agent.create(3, [-1.0, 0.0], [1.0, 1.0], cell="lru", hidden_size=8,
-                             config=AgentConfig(critic_init=init, critic_lr=Schedule(1e-2), adam=True))
-        s = agent.init(jax.random.PRNGKey(1), actor=pretrained)
-        cells_equal = all(np.array_equal(a, b) for a, b in zip(jax.tree.leaves(s.critic.cell), jax.tree.leaves(pretrained.cell)))
-        assert cells_equal == same
-        if init == "actor":
-            s, _ = agent.begin(s, jnp.ones(3))
-            assert float(s.critic_rec.z[0]) == 0.0
-            for _ in range(5):
-                s, _, _ = agent.step(s, jnp.ones(3), 1.0, F, F, jnp.ones(3))
-            assert float(jnp.abs(s.critic.readout.weight).sum()) > 0  # it learns like any critic
-            assert all(np.array_equal(a, b) for a, b in zip(jax.tree.leaves(s.actor_pre.cell), jax.tree.leaves(pretrained.cell)))
-    with pytest.raises(ValueError, match="critic_init"):
-        AgentConfig(critic_init="demos")
-
-
 def test_policy_kl_matches_a_monte_carlo_estimate_of_the_squashed_policies():
     """KL(π_z ‖ π_ref) of the tanh-squashed policies, estimated from samples as E[log π_z(a) − log π_ref(a)]."""
     agent, _ = make(AgentConfig())
@@ -325,7 +248,7 @@ def test_the_anchor_pulls_the_actors_action_distribution_back_to_the_clones():
     """With δ = 0 and no penalty, one SGD step of the anchor lowers the KL from the pretrained actor at the same
     state, and its readout-bias gradient is −β_π ∂KL/∂z. kl_reference is the KL against the clone run from the
     start on the same inputs."""
-    config = AgentConfig(actor_lr=Schedule(1e-2), critic_lr=Schedule(0.0), penalty=0.0, anchor=0.5, gamma=0.0)
+    config = AgentConfig(**rates(1e-2, 0.0), penalty=0.0, anchor=0.5, gamma=0.0)
     agent, s = make(config)
     assert agent.metric_names == STEP_METRICS + ("kl_reference", "sigma_0", "sigma_1")
     moved = eqx.tree_at(lambda a: a.readout.bias, s.actor, s.actor.readout.bias + jnp.array([0.4, -0.3, 0.5, 0.2]))

@@ -8,9 +8,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from rtrrl.tasks import TASKS
-from rtrrl.policy import TanhGaussian
 from rtrrl.model import BCModel, build_network
+from rtrrl.policy import TanhGaussian
+from rtrrl.tasks import TASKS
 from rtrrl.train.bc import BCConfig, actions_to_u, bc_targets, recording_states, train_bc, window_loss, windows
 
 POLICY = TanhGaussian((1.0,))

@@ -16,17 +16,16 @@ from rtrrl.agent import AgentConfig
 from rtrrl.checkpoint import CheckpointError, load_model, save_model
 from rtrrl.data.carracing_demos import DemoFormatError, load_episode
 from rtrrl.envs.carracing import FINETUNE_SEED, CentrelinePenalty, SteeringShift, make_carracing, trajectory_point
-from rtrrl.optim import Schedule
+from rtrrl.optim import Optimizer, Schedule
 from rtrrl.tasks import TASKS
 from rtrrl.train.lap_run import rtrrl_finetune
 from rtrrl.train.ppo import PPOConfig, ppo_finetune
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "experiments"))
-import demos as demos_cmd  # noqa: E402
-import evaluate as evaluate_cmd  # noqa: E402
-import finetune as finetune_cmd  # noqa: E402
-import pretrain as pretrain_cmd  # noqa: E402
+from experiments import demos as demos_cmd
+from experiments import evaluate as evaluate_cmd
+from experiments import finetune as finetune_cmd
+from experiments import pretrain as pretrain_cmd
 
 
 class ActionLog(gym.Wrapper):
@@ -140,7 +139,7 @@ def test_pipeline_demos_pretrain_evaluate_finetune_resume(tmp_path):
 
     # fine-tuning killed in the middle of lap 2, then resumed by rerunning the command
     run = tmp_path / "ft"
-    config = AgentConfig(actor_lr=Schedule(1e-4), critic_lr=Schedule(1e-3))
+    config = AgentConfig(actor_optimizer=Optimizer(Schedule(1e-4)), critic_optimizer=Optimizer(Schedule(1e-3)))
     env = make_carracing(max_episode_steps=25)
     steps = [0]
 
@@ -304,32 +303,6 @@ def test_tile_shaping_is_potential_based_and_takes_the_tile_spikes_out_of_the_le
     assert learner.std() * 3 < rewards.std()
 
 
-def test_centre_shaping_credits_the_change_of_the_centre_distance_not_its_level():
-    """With the centre term only, Σ γ^t F_t still telescopes, and the learner's reward r + F keeps the tile
-    reward but loses the penalty's level: its mean differs from the standard reward's by far less than the
-    penalty k·d̄ that the environment charges."""
-    from rtrrl.envs.carracing import PotentialShaping
-    from rtrrl.envs.drivers import AverageHumanDriver
-
-    gamma, k = 0.99, 0.1
-    env = PotentialShaping(make_carracing(k), gamma, tile=False, centre_k=k)
-    driver = AverageHumanDriver(seed=0)
-    env.reset(seed=20000)
-    driver.reset(env)
-    phi0, learner, standard, distance, shaping = env.potential, [], [], [], []
-    for _ in range(400):
-        _, reward, _, _, info = env.step(driver(env))
-        learner.append(reward + info["reward_shaping"]), shaping.append(info["reward_shaping"])
-        standard.append(info["reward_standard"]), distance.append(info["centre_distance"])
-    discounts = gamma ** np.arange(len(shaping))
-    assert np.sum(discounts * shaping) == pytest.approx(gamma ** len(shaping) * env.potential - phi0, abs=1e-6)
-    penalty = k * np.mean(distance)
-    assert penalty > 0.1  # the scripted driver is off the centreline
-    assert abs(np.mean(learner) - np.mean(standard)) < 0.5 * penalty
-    with pytest.raises(ValueError, match="γ < 1"):
-        PotentialShaping(make_carracing(k), 1.0, centre_k=k)
-
-
 def test_with_tile_shaping_the_learner_gets_the_shaped_reward_and_the_lap_log_the_environments():
     """run_episodes hands r + F to the driver and sums r into the episode's return (params env.tile_shaping)."""
     from rtrrl.config import Params
@@ -362,10 +335,9 @@ def test_with_tile_shaping_the_learner_gets_the_shaped_reward_and_the_lap_log_th
     assert abs(lap["reward_shaping"]) > 1.0  # the shaping did act
 
 
-def test_new_track_every_lap_drives_lap_k_on_track_seed_plus_k_also_after_a_resume(tmp_path):
-    """params env.new_track_every_lap: lap k starts where track finetune_track + k starts; without it every lap
-    starts on finetune_track (read off each lap's first trajectory point, the car's position). With
-    env.track_per_seed, seed s drives track finetune_track + 1000·s (+ k)."""
+def test_every_fine_tuning_lap_drives_the_seeds_track_also_after_a_resume(tmp_path):
+    """Every lap starts where track finetune_track starts (read off each lap's first trajectory point, the car's
+    position), also the laps of a resumed run; with env.track_per_seed, seed s drives track finetune_track + 1000·s."""
     from rtrrl.model import ModelSpec
     from rtrrl.policy import action_scale
 
@@ -374,11 +346,9 @@ def test_new_track_every_lap_drives_lap_k_on_track_seed_plus_k_also_after_a_resu
     save_model(tmp_path / "m.eqx", spec, spec.build(jax.random.PRNGKey(0)))
     common = ["--checkpoint", str(tmp_path / "m.eqx"), "--lap-steps", "3", "--track-seed", "20010",
               "--no-eval-every-lap", "--all-cores"]
-    finetune_cmd.main(common + ["--out", str(tmp_path / "new"), "--laps", "2", "--new-track-every-lap"])
-    finetune_cmd.main(common + ["--out", str(tmp_path / "new"), "--laps", "3", "--new-track-every-lap"])  # resumes
-    finetune_cmd.main(common + ["--out", str(tmp_path / "same"), "--laps", "2"])
-    finetune_cmd.main(common + ["--out", str(tmp_path / "per_seed"), "--laps", "2", "--seed", "2", "--track-per-seed",
-                                "--new-track-every-lap"])
+    finetune_cmd.main(common + ["--out", str(tmp_path / "same"), "--laps", "1"])
+    finetune_cmd.main(common + ["--out", str(tmp_path / "same"), "--laps", "2"])  # resumes
+    finetune_cmd.main(common + ["--out", str(tmp_path / "per_seed"), "--laps", "2", "--seed", "2", "--track-per-seed"])
 
     def start(track: int) -> np.ndarray:
         env = make_carracing(max_episode_steps=3)
@@ -388,36 +358,11 @@ def test_new_track_every_lap_drives_lap_k_on_track_seed_plus_k_also_after_a_resu
         env.close()
         return point
 
-    first_points = lambda run: [np.load(tmp_path / run / "laps.npz")[f"lap_{k:03d}"][0, :2] for k in range(3 if run == "new" else 2)]
-    new, same, per_seed = first_points("new"), first_points("same"), first_points("per_seed")
-    for k, point in enumerate(per_seed):
-        np.testing.assert_allclose(point, start(22010 + k), atol=0.5)
-    for k, point in enumerate(new):
-        np.testing.assert_allclose(point, start(20010 + k), atol=0.5)  # one step of a different action
-    assert np.linalg.norm(new[1] - new[0]) > 1.0 and np.linalg.norm(new[2] - new[1]) > 1.0  # different tracks
-    for point in same:
-        np.testing.assert_allclose(point, start(20010), atol=0.5)
-
-
-def test_a_ctrnn_clone_fine_tunes_with_the_rule_that_finetune_ctrnn_rule_names(tmp_path):
-    """BPTT pretraining does not use the CT-RNN's online rule, so `finetune.ctrnn_rule` swaps it at fine-tuning: the
-    weights carry over unchanged, the run learns with exact RTRL, and the fine-tuned actor is saved with it."""
-    from rtrrl.model import ModelSpec, with_cell_options
-    from rtrrl.policy import action_scale
-
-    task = TASKS["carracing"]
-    spec = ModelSpec("ctrnn", 4, action_scale(task.action_low, task.action_high), (96, 96, 3),
-                     cell_options={"rule": "rflo"})
-    model = spec.build(jax.random.PRNGKey(0))
-    exact_spec, exact = with_cell_options(spec, model, rule="rtrl")
-    assert exact_spec.cell_options == {"rule": "rtrl"} and exact.actor.cell.exact and not model.actor.cell.exact
-    assert all(np.array_equal(a, b) for a, b in zip(jax.tree.leaves(model), jax.tree.leaves(exact), strict=True))
-    save_model(tmp_path / "m.eqx", spec, model)
-    finetune_cmd.main(["--checkpoint", str(tmp_path / "m.eqx"), "--lap-steps", "3", "--laps", "1", "--no-eval-every-lap",
-                       "--all-cores", "--ctrnn-rule", "rtrl", "--actor-lr", "1e-3", "--out", str(tmp_path / "run")])
-    tuned_spec, tuned, _ = load_model(tmp_path / "run" / "actor.eqx")
-    assert tuned_spec.cell_options == {"rule": "rtrl"} and tuned.actor.cell.exact
-    assert not np.array_equal(tuned.actor.cell.W, model.actor.cell.W)  # it learned
+    first_points = lambda run: [np.load(tmp_path / run / "laps.npz")[f"lap_{k:03d}"][0, :2] for k in range(2)]
+    for run, track in (("same", 20010), ("per_seed", 22010)):
+        for point in first_points(run):
+            np.testing.assert_allclose(point, start(track), atol=0.5)  # one step of a different action
+    assert np.linalg.norm(start(22010) - start(20010)) > 1.0  # different tracks
 
 
 @pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2 if hasattr(os, "sched_getaffinity") else True,

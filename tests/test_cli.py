@@ -13,11 +13,10 @@ from rtrrl.config import Params, load_params
 from rtrrl.train.ppo import PPOConfig
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "experiments"))
-import demos as demos_command  # noqa: E402
-import evaluate as evaluate_command  # noqa: E402
-import finetune as finetune_command  # noqa: E402
-import pretrain as pretrain_command  # noqa: E402
+from experiments import demos as demos_command
+from experiments import evaluate as evaluate_command
+from experiments import finetune as finetune_command
+from experiments import pretrain as pretrain_command
 
 REQUIRED = {
     demos_command: ["--out", "x"],
@@ -28,7 +27,7 @@ REQUIRED = {
 
 
 def test_params_yaml_the_paper_profile_and_the_dataclasses_agree():
-    assert load_params(ROOT / "params.yaml") == load_params(ROOT / "experiments/profiles/paper.yaml") == Params()
+    assert load_params(ROOT / "params.yaml") == Params()
 
 
 def test_the_libraries_defaults_are_the_params_defaults():
@@ -46,11 +45,10 @@ def test_every_command_without_flags_runs_the_paper_profile(command):
 
 def test_a_flag_and_set_reach_their_key():
     argv = REQUIRED[finetune_command]
-    p = finetune_command.parse_args(argv + ["--actor-lr", "1e-5", "--lambda", "0.9", "--no-adam", "--critic-adam",
-                                            "--actor-bound", "2", "--renderer", "stock", "--laps", "3"]).params
+    p = finetune_command.parse_args(argv + ["--actor-lr", "1e-5", "--lambda", "0.9", "--adam", "--sigma-max", "0.2",
+                                            "--renderer", "stock", "--laps", "3"]).params
     f = p.finetune
-    assert (f.actor_lr, f.lam, f.adam, f.critic_adam, f.actor_bound, p.env.renderer, f.laps) == (
-        1e-5, 0.9, False, True, 2.0, "stock", 3)
+    assert (f.actor_lr, f.lam, f.adam, f.sigma_max, p.env.renderer, f.laps) == (1e-5, 0.9, True, 0.2, "stock", 3)
     assert finetune_command.parse_args(argv + ["--set", "finetune.actor_lr=1e-5"]).params.finetune.actor_lr == 1e-5
     assert finetune_command.parse_args(argv + ["--set", "ppo.chunk=8", "--chunk", "16"]).params.ppo.chunk == 8
     assert finetune_command.parse_args(argv + ["--algo", "ppo", "--ppo-epochs", "2"]).params.ppo.epochs == 2
@@ -88,9 +86,10 @@ def test_a_bad_flag_stops_the_command_with_one_line_naming_flag_and_key(flags, m
 
 
 def test_every_command_has_help():
-    commands = sorted(path.relative_to(ROOT).as_posix() for folder in ("experiments", "sweeps", "reports")
+    commands = sorted(path.relative_to(ROOT).as_posix() for folder in ("experiments", "experiments/studies", "sweeps",
+                                                                        "reports")
                       for path in (ROOT / folder).glob("*.py") if 'if __name__ == "__main__":' in path.read_text())
-    assert "sweeps/replicate.py" in commands and len(commands) >= 18
+    assert "experiments/studies/replicate.py" in commands and len(commands) >= 18
     for script in commands:
         result = subprocess.run([sys.executable, script, "--help"], cwd=ROOT, capture_output=True, text=True,
                                 timeout=300)

@@ -1,12 +1,9 @@
 """The clone study resumes a killed study only under the settings that made its runs."""
 
-import sys
-from pathlib import Path
 
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
-import clone_study  # noqa: E402
+from experiments.studies import clone_study
 
 
 def parse(argv):

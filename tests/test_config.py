@@ -7,7 +7,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import numpy as np
 import pytest
 import yaml
 
@@ -22,22 +21,38 @@ def write(tmp_path, data, name="params.yaml"):
     return path
 
 
-def test_the_paper_profile_and_the_smoke_profile_parse():
-    paper = load_params(ROOT / "experiments/profiles/paper.yaml")
+def test_params_yaml_is_the_paper_profile_and_the_other_profiles_parse_over_it():
+    paper = load_params(ROOT / "params.yaml")
     assert paper.seeds == [0, 1, 2, 3, 4] and paper.cells == ["ctrnn", "lru", "lrcssm"]
     assert paper.finetune.actor_lr == 1e-6 and paper.finetune.critic_lr == 1e-5 and paper.finetune.penalty == 1e-5
     assert paper.finetune.gamma == 0.99 and paper.finetune.lam == 0.95 and paper.finetune.laps == 10
-    assert load_params(ROOT / "params.yaml") == paper
-    smoke = load_params(ROOT / "experiments/profiles/paper.yaml", ROOT / "experiments/profiles/smoke.yaml")
-    assert smoke.seeds == [0] and smoke.finetune.gamma == 0.99  # overrides on top of the paper profile
     assert paper.linetracking.shift_rad == 0.1 and paper.linetracking.shift_after_steps == 10_000  # 0.1 rad after 100 s
+    profile = lambda name: load_params(ROOT / "params.yaml", ROOT / f"experiments/profiles/{name}.yaml")
+    smoke = profile("smoke")
+    assert smoke.seeds == [0] and smoke.finetune.gamma == 0.99  # overrides on top of the paper profile
     assert smoke.linetracking.cells == ["lrcssm"] and smoke.linetracking.layout == "oval"
-    recipe = load_params(ROOT / "experiments/profiles/paper.yaml", ROOT / "experiments/profiles/adam_decay.yaml")
-    schedule = recipe.finetune.agent_config().actor_lr.optax()
-    assert float(schedule(1999)) == 0.0 and np.isclose(float(schedule(2000)), 1e-5)  # the critic learns first
-    assert np.isclose(float(schedule(10_000)), 1e-6) and recipe.finetune.feedback == "readout"
-    regime = load_params(ROOT / "experiments/profiles/paper.yaml", ROOT / "experiments/profiles/capped_shaped.yaml")
+    regime = profile("capped_shaped")
     assert regime.finetune.agent_config().sigma_max == 0.1 and regime.env.tile_shaping and regime.finetune.adam
+
+
+def test_the_recommended_profile_is_trial_35_with_correlated_noise_on_paper_like_clones():
+    """The headline recipe as a profile: 8 epochs selected by validation loss, capped_shaped, the study's trial 35
+    (its parameters read from the published study), ρ 0.8 and a track per seed."""
+    import json
+
+    recommended = load_params(ROOT / "params.yaml", ROOT / "experiments/profiles/recommended.yaml")
+    base = load_params(ROOT / "params.yaml", ROOT / "experiments/profiles/capped_shaped.yaml")
+    assert (recommended.pretrain.epochs, recommended.pretrain.select_by, recommended.pretrain.keep_best) == (
+        8, "val_loss", True)
+    (study,) = [json.loads(p.read_text()) for p in ROOT.glob("experiments/studies/archive/*/summary.json")
+                if json.loads(p.read_text())["study"] == "bayes-lrcssm-val_loss_clones_seeds234_epyc"]
+    (trial,) = [t for t in study["trials"] if t["number"] == 35]
+    f = recommended.finetune
+    assert {name: getattr(f, name) for name in trial["params"]} == trial["params"]
+    assert (f.noise_correlation, recommended.env.track_per_seed) == (0.8, True)
+    for name in ("sigma_max", "adam", "delay_steps"):
+        assert getattr(f, name) == getattr(base.finetune, name)
+    assert recommended.env.tile_shaping == base.env.tile_shaping
 
 
 @pytest.mark.parametrize(
@@ -57,6 +72,7 @@ def test_the_paper_profile_and_the_smoke_profile_parse():
         ({"linetracking": {"styles": ["steady", "reckless"]}}, r"linetracking.styles\[1\]: 'reckless' is not one of"),
         ({"linetracking": {"shift_rad": 0.5}}, "linetracking.shift_rad: 0.5 is above the maximum 0.26"),
         ({"linetracking": {"cells": ["gru"]}}, "linetracking.cells: unknown cell type"),
+        ({"pretrain": {"select_by": "loss"}}, "pretrain.select_by: 'loss' is not one of"),
         ({"pretrain": {"censor": ["brake", "gas"]}}, r"pretrain.censor: unknown linetracking action dimension\(s\) "
                                                      r"\['gas'\]: choose from \['steer', 'throttle', 'brake'\]"),
     ],
@@ -132,7 +148,7 @@ def test_an_unknown_censored_dimension_stops_the_pipeline_and_the_clone_study_wi
     assert stage.returncode == 1 and stage.stderr.splitlines() == [
         f"error: {params}: pretrain.censor: unknown carracing action dimension(s) ['throttle']: choose from "
         "['steer', 'gas', 'brake'] (it applies to every task: carracing, linetracking)"], stage.stderr
-    study = subprocess.run([sys.executable, "experiments/clone_study.py", "--censor", "throttle", "--out",
+    study = subprocess.run([sys.executable, "experiments/studies/clone_study.py", "--censor", "throttle", "--out",
                             str(tmp_path / "study")], cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert study.returncode == 1 and not (tmp_path / "study").exists(), study.stderr
     assert study.stderr.splitlines() == [

@@ -130,14 +130,8 @@ def test_make_carracing_builds_the_chosen_renderer_and_rejects_others():
 
 def test_every_command_that_makes_a_carracing_takes_the_renderer_from_params_or_its_flag():
     """`env.renderer` in params.yaml reaches the task's environments; --renderer sets it; fast is the default."""
-    import sys
-    from pathlib import Path
 
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
-    import demos
-    import evaluate
-    import finetune
-    import pretrain
+    from experiments import demos, evaluate, finetune, pretrain
     from rtrrl.config import Params
     from rtrrl.tasks import TASKS
 

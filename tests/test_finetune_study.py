@@ -1,8 +1,7 @@
-"""experiments/finetune_study.py: clones fine-tuned and evaluated before/after, per-run files, resume, one recipe."""
+"""experiments/studies/finetune_study.py: clones fine-tuned and evaluated before/after, per-run files, resume, one recipe."""
 
 import dataclasses
 import json
-import sys
 from pathlib import Path
 
 import jax
@@ -18,8 +17,7 @@ from rtrrl.recovery import recovered, shift_milestones
 from rtrrl.tasks import TASKS
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "experiments"))
-import finetune_study  # noqa: E402
+from experiments.studies import finetune_study
 
 
 def test_the_study_fine_tunes_every_clone_writes_its_table_resumes_and_refuses_another_recipe_or_clone(tmp_path, capsys):
@@ -170,8 +168,7 @@ def test_before_and_after_are_rescored_at_other_penalty_scales_without_the_diver
 def test_a_study_made_before_a_setting_existed_resumes_at_that_settings_default(tmp_path):
     """Stored settings without finetune.anchor (the study predates it) resume with the default anchor 0 and
     refuse any other value, naming the params."""
-    from study_folder import check_resumable
-
+    from experiments.studies.study_folder import check_resumable
     from rtrrl.config import Params, params_to_dict
 
     defaults = {"params": params_to_dict(Params())}
@@ -188,7 +185,7 @@ def test_a_study_made_before_a_setting_existed_resumes_at_that_settings_default(
 def test_two_studies_are_compared_episode_by_episode_on_the_same_clones():
     """B ends higher than A on one of the three episodes, the changes (A: +10, −50, +100; B: +20, −80, −50) agree
     in sign on two, the gaps are 10, 30 and 150; a study whose clone evaluated differently is refused."""
-    import compare_studies
+    from experiments.studies import compare_studies
 
     ep = lambda ret: {"return": ret}
     a = [{"cell": "lru", "seed": 0, "before": [ep(0.0), ep(100.0), ep(200.0)], "after": [ep(10.0), ep(50.0), ep(300.0)]},
@@ -206,7 +203,7 @@ def test_two_studies_are_compared_episode_by_episode_on_the_same_clones():
 
 def test_the_comparison_says_what_changed_in_the_driving_over_the_runs_both_finished():
     """Median over episodes of after − before per driving measure; seed 1, which A did not finish, is left out."""
-    import compare_studies
+    from experiments.studies import compare_studies
 
     def ep(speed, standard=0.0, centre=2.0, off=0.0):
         return {"return": 0.0, "mean_speed": speed, "return_standard": standard, "mean_centre_distance": centre,

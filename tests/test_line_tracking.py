@@ -7,7 +7,13 @@ from rtrrl.data.checked_npz import DemoFormatError
 from rtrrl.data.mmdvs import load_dataset, load_frame, write_frame
 from rtrrl.envs.line_drivers import STYLES, make_driver
 from rtrrl.envs.line_tracking import (
-    FRAME_SHAPE, LAYOUTS, LineTracking, LineTrackingConfig, SunConfig, layout_line, make_linetracking,
+    FRAME_SHAPE,
+    LAYOUTS,
+    LineTracking,
+    LineTrackingConfig,
+    SunConfig,
+    layout_line,
+    make_linetracking,
 )
 from rtrrl.geometry import LapCounter, wrap_angle
 

@@ -20,10 +20,9 @@ from rtrrl.logs.reader import DamagedLogWarning, read_run_log
 
 ROOT = Path(__file__).resolve().parents[1]
 EXPERIMENTS = ROOT / "experiments"
-sys.path.insert(0, str(EXPERIMENTS))
-import demos as demos_cmd  # noqa: E402
-import evaluate as evaluate_cmd  # noqa: E402
-import pretrain as pretrain_cmd  # noqa: E402
+from experiments import demos as demos_cmd
+from experiments import evaluate as evaluate_cmd
+from experiments import pretrain as pretrain_cmd
 
 
 @pytest.mark.slow

@@ -4,20 +4,16 @@ steering `action[0]`. Files here are written the way that code reads them; the l
 
 import json
 import re
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
+from experiments import pretrain as pretrain_cmd
 from rtrrl.checkpoint import load_model
 from rtrrl.data.carracing_demos import load_episode
 from rtrrl.data.checked_npz import DemoFormatError
 from rtrrl.data.mmdvs import BINARY, DEFAULT_ACTION, TIME_SURFACE, load_dataset, load_frame, load_session, write_frame
 from rtrrl.envs.line_tracking import LineTracking, LineTrackingConfig, RewardConfig
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
-import pretrain as pretrain_cmd  # noqa: E402
 
 
 def real_frame(path, data, mask=None, action=(0.1,)):

@@ -1,24 +1,19 @@
-"""experiments/noise_draws.py: D fine-tuning runs of one clone with other action noise, their weight changes
+"""experiments/studies/noise_draws.py: D fine-tuning runs of one clone with other action noise, their weight changes
 compared and averaged (rtrrl.perturb)."""
 
 import json
-import sys
-from pathlib import Path
 
 import equinox as eqx
 import jax
 import numpy as np
 import pytest
 
+from experiments.studies import finetune_study, noise_draws
 from rtrrl.checkpoint import load_model, save_model
 from rtrrl.model import ModelSpec, build_network
 from rtrrl.perturb import cosine, distance, flat_change, moved_by
 from rtrrl.policy import action_scale
 from rtrrl.tasks import TASKS
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
-import finetune_study  # noqa: E402
-import noise_draws  # noqa: E402
 
 
 def test_a_flat_change_added_back_gives_the_changed_model_and_cosines_measure_its_direction():

@@ -1,14 +1,10 @@
 """The pedal-scaling diagnostic scales what reaches the car, and its table counts what less gas wins."""
 
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
-import pedal_scaling  # noqa: E402
-
+from experiments.studies import pedal_scaling
 from rtrrl.envs.carracing import make_carracing  # noqa: E402
 
 

@@ -14,8 +14,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import pytest  # noqa: E402
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from browser import images_loaded, screenshot  # noqa: E402
+from tests.browser import images_loaded, screenshot
 
 ROOT = Path(__file__).resolve().parents[1]
 

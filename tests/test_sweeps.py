@@ -21,16 +21,16 @@ import optuna
 import pytest
 from optuna.storages.journal import JournalFileBackend
 
+from sweeps.publish import study_folder
+
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "experiments"))
-sys.path.insert(0, str(ROOT / "sweeps"))
 
 
 @pytest.fixture(scope="module")
 def checkpoints(tmp_path_factory):
     """A tiny pretrained LRU for seed 0 (the smoke profile's only seed)."""
-    import demos as demos_cmd
-    import pretrain as pretrain_cmd
+    from experiments import demos as demos_cmd
+    from experiments import pretrain as pretrain_cmd
 
     folder = tmp_path_factory.mktemp("sweep")
     demos_cmd.main(["--out", str(folder / "demos"), "--episodes", "2", "--frames", "48"])
@@ -68,7 +68,7 @@ def test_bayes_sweep_with_two_workers_on_one_journal(tmp_path, checkpoints):
     study = assert_complete_study(optuna.storages.JournalStorage(JournalFileBackend(str(journal))), "journal-test", 3)
     before = study.user_attrs["before.seed0"]  # the clone's evaluation, once per study
     assert len(before) >= 1 and study.user_attrs["objective"] == "paired"
-    import evaluate as evaluate_cmd  # the clone's own evaluation, as a user would run it
+    from experiments import evaluate as evaluate_cmd  # the clone's own evaluation, as a user would run it
 
     evaluate_cmd.main(["--checkpoint", str(checkpoints / "lru_0.eqx"), "--tracks", "10001", "--lap-steps", "40",
                        "--out", str(tmp_path / "clone.json")])  # the smoke profile's evaluation
@@ -82,7 +82,7 @@ def test_bayes_sweep_with_two_workers_on_one_journal(tmp_path, checkpoints):
 
     best = load_params(ROOT / "params.yaml", tmp_path / "journal-test_best.yaml")  # a valid profile
     assert 1e-7 <= best.finetune.actor_lr <= 1e-4
-    published = tmp_path / "studies/journal-test"  # the files a sweep commits: summary, profile, journal, clones
+    published = study_folder("journal-test", tmp_path / "studies")  # the files a sweep commits: summary, profile, journal, clones
     summary = json.loads((published / "summary.json").read_text())
     assert summary["kind"] == "bayes" and summary["states"] == {"COMPLETE": 3} and summary["wall_seconds"] > 0
     assert summary["space"]["actor_lr"] == {"log_uniform": [1e-7, 1e-4]} and len(summary["trials"]) == 3
@@ -96,15 +96,16 @@ def test_bayes_sweep_with_two_workers_on_one_journal(tmp_path, checkpoints):
 
     assert summary["clones"] == {"lru_0.eqx": weights_digest(checkpoints / "lru_0.eqx")}
     assert (published / "clones/lru_0.eqx").read_bytes() == (checkpoints / "lru_0.eqx").read_bytes()
-    sys.path.insert(0, str(ROOT / "reports"))
-    from hyperparameters import hyperparameter_lines  # the report's tables read the published files
+    from reports.hyperparameters import hyperparameter_lines  # the report's tables read the published files
 
     page = "\n".join(hyperparameter_lines(best.finetune, tmp_path / "figures", folder=tmp_path / "studies"))
     row = next(line for line in page.splitlines() if line.startswith("| actor learning rate α_A | [1e-7, 1e-4]"))
     assert row.endswith(f"| {summary['best']['params']['actor_lr']:.3g} |") and "No grid study published yet" in page
     assert ("sweeps/journal-test_importance.png" in page) == (tmp_path / "figures/journal-test_importance.png").exists()
 
-    import replicate  # the best trial again: with its own noise it gives its value, with other noise another
+    from experiments.studies import (
+        replicate,  # the best trial again: with its own noise it gives its value, with other noise another
+    )
 
     top = max(study.trials, key=lambda t: t.value)
     replicate.main(["--study-name", "journal-test", "--storage", str(journal), "--top", "1", "--draws", "1",
@@ -116,7 +117,7 @@ def test_bayes_sweep_with_two_workers_on_one_journal(tmp_path, checkpoints):
     assert [e["return"] for e in run["before"]] == before and run["laps"] != []
     assert f"| {top.number} | " in (published / "replicates.md").read_text()
     page = "\n".join(hyperparameter_lines(best.finetune, tmp_path / "figures", folder=tmp_path / "studies"))
-    assert "sweeps/replicate.py --study-name journal-test" in page and f"| {top.number} | " in page  # the report shows them
+    assert "experiments/studies/replicate.py --study-name journal-test" in page and f"| {top.number} | " in page  # the report shows them
 
     import mlflow
 
@@ -181,7 +182,7 @@ def test_a_diverging_trial_fails_and_the_study_goes_on(tmp_path, checkpoints):
 
 def test_a_resumed_study_keeps_its_objective(tmp_path):
     """A study that has run trials without a recorded objective used the median; resuming it as paired stops."""
-    import driver
+    from sweeps import driver
 
     args = argparse.Namespace(cell="lru", profile=None, seeds_per_trial=1, objective="paired", checkpoints=tmp_path,
                               overrides=[], draws=1)
@@ -218,7 +219,7 @@ def test_a_trial_with_two_noise_draws_is_judged_on_both(tmp_path, checkpoints):
 
 
 def test_missing_checkpoints_stop_the_sweep_before_any_worker_starts(tmp_path):
-    import driver
+    from sweeps import driver
 
     journal, folder = tmp_path / "never.journal", tmp_path / "none"
     cmd = [sys.executable, str(ROOT / "sweeps/bayes.py"), "--trials", "3", "--profile", "smoke", "--workers", "2",
@@ -236,7 +237,7 @@ KILLED = 1  # the trial whose worker kills itself, mid-trial, on its first attem
 
 def toy_worker(args, index, n_trials):
     """A sweep worker with a trial of milliseconds; the process running trial KILLED dies by SIGKILL."""
-    import driver
+    from sweeps import driver
 
     def objective(trial):
         x = trial.suggest_float("x", 0.0, 1.0)
@@ -250,7 +251,7 @@ def toy_worker(args, index, n_trials):
 
 
 def run_toy_sweep(tmp_path, monkeypatch, storage_url: str, trials: int = 4, workers: int = 2):
-    import driver
+    from sweeps import driver
 
     monkeypatch.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{tmp_path / 'mlflow.db'}")
     monkeypatch.setenv("DVC_ROOT", str(tmp_path))
@@ -294,7 +295,7 @@ def test_a_killed_worker_on_postgresql(tmp_path, monkeypatch, postgres):
 
 
 def test_rerunning_a_killed_sweep_recovers_its_trials(tmp_path, capsys):
-    import driver
+    from sweeps import driver
 
     storage = driver.storage(str(tmp_path / "dead.journal"), "dead")
     study = optuna.create_study(study_name="dead", storage=storage)
@@ -317,7 +318,7 @@ def test_rerunning_a_killed_sweep_recovers_its_trials(tmp_path, capsys):
 
 def kill_running_trial(study, dead_pid: int) -> int:
     """Start the study's next trial (a waiting one first) in a worker that is gone; its number."""
-    import driver
+    from sweeps import driver
 
     trial = study.ask()
     trial.set_user_attr(driver.WORKER, {**driver.worker_record(trial.number), "pid": dead_pid})
@@ -325,7 +326,7 @@ def kill_running_trial(study, dead_pid: int) -> int:
 
 
 def test_three_deaths_in_one_retry_chain_stop_at_the_retry_limit(tmp_path, capsys):
-    import driver
+    from sweeps import driver
 
     storage = driver.storage(str(tmp_path / "chain.journal"), "chain")
     study = optuna.create_study(study_name="chain", storage=storage)
@@ -352,8 +353,7 @@ def test_three_deaths_in_one_retry_chain_stop_at_the_retry_limit(tmp_path, capsy
 
 
 def test_a_resumed_grid_study_queues_each_point_once(tmp_path):
-    import driver
-    import grid
+    from sweeps import driver, grid
 
     storage = driver.storage(str(tmp_path / "grid.journal"), "grid")
     wanted = [{"actor_lr": lr, "warmup_steps": 0} for lr in grid.GRID["actor_lr"]]
@@ -403,10 +403,9 @@ def test_pruning_sees_only_the_laps_in_which_the_actor_learns():
     """Laps held by `finetune.delay_steps` are the clone's in every trial: they go to MLflow, not to the pruner."""
     import dataclasses
 
-    from objective import report_lap
-    from rtrrl.stages import first_learning_lap
-
     from rtrrl.config import load_params
+    from rtrrl.stages import first_learning_lap
+    from sweeps.objective import report_lap
 
     params = load_params(ROOT / "params.yaml")
     held = dataclasses.replace(params, finetune=dataclasses.replace(params.finetune, delay_steps=2500))
@@ -427,7 +426,7 @@ def test_pruning_sees_only_the_laps_in_which_the_actor_learns():
 def test_the_bayes_pruner_stops_a_trial_that_is_worse_lap_by_lap_not_one_that_differs_by_noise():
     """Paired laps (the same seed and lap) against the best trial: a trial 30 below it on every lap is pruned,
     one that is ±5 around it is not."""
-    import bayes
+    from sweeps import bayes
 
     study = optuna.create_study(direction="maximize", pruner=bayes.PRUNER)
     laps = [680.0, 660.0, 700.0, 690.0, 640.0, 710.0, 675.0]
@@ -452,7 +451,7 @@ def test_the_bayes_pruner_stops_a_trial_that_is_worse_lap_by_lap_not_one_that_di
 
 def test_grid_points_around_a_baseline_off_the_papers_grid_can_be_suggested(tmp_path):
     """A profile's actor lr 3e-6 is no value of the paper's grid: its OFAT points must still run as trials."""
-    import grid
+    from sweeps import grid
 
     baseline = {"actor_lr": 3e-6, "critic_lr": 1e-4, "entropy": 0.0, "penalty": 1e-5, "warmup_steps": 0}
     values = grid.grid_with(baseline)
@@ -478,10 +477,9 @@ def sleepy_worker(args, index, n_trials):
 def test_a_killed_sweep_takes_its_workers_with_it(tmp_path):
     """SIGKILL the sweep process: its spawned worker must not live on (and write into the study)."""
     pidfile = tmp_path / "worker.pid"
-    code = ("import sys, argparse; sys.path[:0] = [%r, %r]; import driver, test_sweeps; "
-            "driver.run_round(test_sweeps.sleepy_worker, argparse.Namespace(workers=1, pidfile=%r), 1)"
-            % (str(ROOT / "sweeps"), str(ROOT / "tests"), str(pidfile)))
-    sweep = subprocess.Popen([sys.executable, "-c", code])
+    code = ("import argparse; from sweeps import driver; from tests import test_sweeps; "
+            "driver.run_round(test_sweeps.sleepy_worker, argparse.Namespace(workers=1, pidfile=%r), 1)" % str(pidfile))
+    sweep = subprocess.Popen([sys.executable, "-c", code], cwd=ROOT)
     deadline = time.time() + 120
     while not pidfile.exists() and time.time() < deadline:
         time.sleep(0.1)
@@ -502,7 +500,7 @@ def test_a_killed_sweep_takes_its_workers_with_it(tmp_path):
 def test_a_studys_busy_time_leaves_out_the_time_between_its_sessions():
     from datetime import datetime, timedelta
 
-    from publish import busy_seconds
+    from sweeps.publish import busy_seconds
 
     t0 = datetime(2026, 12, 21, 22, 0)
     at = lambda minutes: t0 + timedelta(minutes=minutes)
@@ -515,12 +513,12 @@ def test_a_studys_busy_time_leaves_out_the_time_between_its_sessions():
 def test_a_study_resumes_only_on_the_clones_it_started_with(tmp_path, checkpoints):
     """The study records its clones' weights; a copy with other metadata is the same clone, one changed weight
     makes another clone and stops the resume."""
-    import driver
     import equinox as eqx
     import jax
     import jax.numpy as jnp
 
     from rtrrl.checkpoint import load_model, save_model
+    from sweeps import driver
 
     args = argparse.Namespace(checkpoints=checkpoints, cell="lru", seeds_per_trial=None)
     params = driver.load(argparse.Namespace(params=ROOT / "params.yaml", profile="smoke", overrides=[]))

@@ -2,7 +2,6 @@
 sweep trial's laps written as they end."""
 
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -71,8 +70,7 @@ def test_a_sweep_trial_writes_each_lap_as_it_ends(store):
     """A SIGKILLed trial never reaches the end of its run: its laps must be in the store already."""
     import optuna
 
-    sys.path.insert(0, str(ROOT / "sweeps"))
-    from objective import report_lap
+    from sweeps.objective import report_lap
 
     trial = optuna.create_study().ask()
     with tracking.child_run("sweep:test", "g", "trial-0") as run:

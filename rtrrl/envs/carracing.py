@@ -4,9 +4,8 @@
   `env.unwrapped.track`; `info` keeps the standard reward, the modified reward and the distance.
 * `SteeringShift`: adds δ_s to the steering command once N_s environment steps have passed (counted over
   all episodes), clipped to [−1, 1].
-* `PotentialShaping` (optional, params `env.tile_shaping`, `env.centre_shaping`): potential-based shaping of the
-  tile reward and of the centreline penalty for the learners, in `info["reward_shaping"]`; the reward itself
-  stays the environment's.
+* `PotentialShaping` (optional, params `env.tile_shaping`): potential-based shaping of the tile reward for the
+  learners, in `info["reward_shaping"]`; the reward itself stays the environment's.
 * `ScaleObservation`: uint8 frames → float32 in [0, 1].
 * `ClipToBox` (rtrrl/envs/wrappers.py): the policy's symmetric box [−1, 1]³ onto the environment's
   [−1, 1]×[0, 1]×[0, 1]. CarRacing itself clips gas to [0, 1] and ignores brake ≤ 0, so the clip changes
@@ -80,34 +79,26 @@ class CentrelinePenalty(gym.Wrapper):
 
 
 class PotentialShaping(gym.Wrapper):
-    """Potential-based shaping for learners only (Ng, Harada & Russell 1999): F = γΦ(s') − Φ(s), Φ = 0 at
-    termination, in info["reward_shaping"], which the learners add (rtrrl.train.online.run_episodes). The
-    reward this wrapper returns is the environment's, unchanged (returns, logs and evaluation stay comparable);
-    the learner's reward r + F has the same optimal policies. `potential` is Φ of the current state.
+    """Potential-based shaping of the tile reward, for learners only (Ng, Harada & Russell 1999):
+    F = γΦ(s') − Φ(s), Φ = 0 at termination, in info["reward_shaping"], which the learners add
+    (rtrrl.train.online.run_episodes). The reward this wrapper returns is the environment's, unchanged (returns,
+    logs and evaluation stay comparable); the learner's reward r + F has the same optimal policies. `potential`
+    is Φ of the current state.
 
-    Φ(s) = c·(a(s) − n(s)) − [centre_k] (k/(1 − γ))·ℓ(s), with
-    * the tile term (`tile`): CarRacing pays c = 1000/N for each new tile, a spike every ≈ 3 steps that
-      dominates the per-step reward's variance (std ≈ 1.7 per step for the scripted driver on track 20000,
-      against ≈ 0.45 for the rest); a is the car's progress along the centreline in keypoint segments
-      (unwrapped, at most 2 segments per step), n the tiles visited. F turns each spike into c·Δa per step.
-    * the centre term (`centre_k` = k of the centreline penalty): ℓ is the car's distance from the centreline
-      polyline. The penalty −k·d charges a level every step, and what a steering action changes shows up in
-      it only through the critic's long-run sum; with this term r + F = r_tile − k·(d' − ℓ') − (k/(1 − γ))·Δℓ:
-      the level is (up to the bounded along-track part d − ℓ of the distance to the nearest keypoint)
-      replaced by its change, credited in the step that makes it.
+    Φ(s) = c·(a(s) − n(s)): CarRacing pays c = 1000/N for each new tile, a spike every ≈ 3 steps that dominates
+    the per-step reward's variance (std ≈ 1.7 per step for the scripted driver on track 20000, against ≈ 0.45
+    for the rest); a is the car's progress along the centreline in keypoint segments (unwrapped, at most 2
+    segments per step), n the tiles visited. F turns each spike into c·Δa per step.
     """
 
-    def __init__(self, env: gym.Env, gamma: float, *, tile: bool = True, centre_k: float | None = None):
+    def __init__(self, env: gym.Env, gamma: float):
         super().__init__(env)
         if not 0.0 <= gamma <= 1.0:
             raise ValueError(f"shaping γ must be in [0, 1], got {gamma}")
-        if centre_k is not None and not (centre_k >= 0 and gamma < 1.0):
-            raise ValueError(f"centre shaping needs k ≥ 0 and γ < 1, got k {centre_k}, γ {gamma}")
-        self.gamma, self.tile = gamma, tile
-        self.centre_weight = 0.0 if centre_k is None else centre_k / (1.0 - gamma)
+        self.gamma = gamma
 
-    def _progress(self) -> tuple[float, float]:
-        """(a: progress in segments, unwrapped; ℓ: distance from the centreline) of the car now."""
+    def _progress(self) -> float:
+        """The car's progress now, in keypoint segments along the centreline (unwrapped)."""
         pos, kp = car_position(self.env), self._keypoints
         n = len(kp)
         i = int(np.argmin(np.linalg.norm(kp - pos, axis=1)))
@@ -116,17 +107,15 @@ class PotentialShaping(gym.Wrapper):
         if np.dot(pos - p, q - p) < 0.0:  # behind keypoint i: on the segment that ends there
             start, end, offset = kp[(i - 1) % n], p, -1.0
         t = float(np.dot(pos - start, end - start) / np.dot(end - start, end - start))
-        lateral = float(np.linalg.norm(pos - (start + np.clip(t, 0.0, 1.0) * (end - start))))
         a = i + float(np.clip(offset + t, -1.0, 1.0))
         if self._progress_now is not None:
             step = a - self._progress_now
             a = self._progress_now + float(np.clip(step - n * np.round(step / n), -2.0, 2.0))
-        return a, lateral
+        return a
 
     def _potential(self) -> float:
-        self._progress_now, lateral = self._progress()
-        phi = self._tile_reward * (self._progress_now - self.env.unwrapped.tile_visited_count) if self.tile else 0.0
-        return phi - self.centre_weight * lateral
+        self._progress_now = self._progress()
+        return self._tile_reward * (self._progress_now - self.env.unwrapped.tile_visited_count)
 
     def reset(self, **kwargs):
         obs, info = self.env.reset(**kwargs)
@@ -164,11 +153,8 @@ def make_carracing(
     max_episode_steps: int = 1000,
     renderer: str = "fast",
     shaping_gamma: float | None = None,
-    shape_tiles: bool = True,
-    shape_centre: bool = False,
 ) -> gym.Env:
-    """`shaping_gamma`: wrap in `PotentialShaping` with this γ (its tile term if `shape_tiles`, its centre term if
-    `shape_centre`); None: no shaping."""
+    """`shaping_gamma`: wrap in `PotentialShaping` (of the tile reward) with this γ; None: no shaping."""
     if renderer not in RENDERERS:
         raise ValueError(f"renderer must be 'fast' (rtrrl.envs.fast_carracing) or 'stock', got {renderer!r}")
     if renderer == "fast":  # the same frames, ≈ 3× faster steps; importing registers the id
@@ -177,8 +163,8 @@ def make_carracing(
         env_id = "CarRacing-v3"
     env = gym.make(env_id, render_mode=render_mode, max_episode_steps=max_episode_steps)
     env = CentrelinePenalty(ClipToBox(env), penalty_k)
-    if shaping_gamma is not None and (shape_tiles or shape_centre):
-        env = PotentialShaping(env, shaping_gamma, tile=shape_tiles, centre_k=penalty_k if shape_centre else None)
+    if shaping_gamma is not None:
+        env = PotentialShaping(env, shaping_gamma)
     if shift_delta != 0.0:
         env = SteeringShift(env, shift_delta, shift_after_steps)
     return ScaleObservation(env) if scale else env

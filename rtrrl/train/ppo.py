@@ -37,7 +37,6 @@ from rtrrl.policy import TanhGaussian
 from rtrrl.train.lap_run import frozen_encoder, run_laps
 from rtrrl.train.online import run_episodes
 
-
 #: RTRRL's defaults, which PPO shares ("the same hyperparameters").
 _RTRRL = AgentConfig()
 
@@ -49,8 +48,8 @@ class PPOConfig(PPOParams):
 
     gamma: float = _RTRRL.gamma
     lam: float = _RTRRL.lambda_actor
-    actor_lr: float = _RTRRL.actor_lr.lr
-    critic_lr: float = _RTRRL.critic_lr.lr
+    actor_lr: float = _RTRRL.actor_optimizer.schedule.lr
+    critic_lr: float = _RTRRL.critic_optimizer.schedule.lr
     entropy: float = _RTRRL.entropy  # η_H
     penalty: float = _RTRRL.penalty  # β of the parameter-change penalty on the actor
     sigma_max: float | None = _RTRRL.sigma_max  # σ cap of the behaviour policy (None: the model's)

@@ -1,9 +1,0 @@
-# Best trial 29 of study 'bayes-lrcssm-val_loss_clones_seeds234' (objective 253.862).
-# Use it as a profile: python experiments/profile.py /work/main/sweeps/studies/bayes-lrcssm-val_loss_clones_seeds234/best.yaml  or  --profile /work/main/sweeps/studies/bayes-lrcssm-val_loss_clones_seeds234/best.yaml
-finetune:
-  actor_lr: 1.651110625664865e-06
-  anchor: 0.0
-  critic_lr: 9.668030563348827e-05
-  decay: exponential
-  penalty: 0.01
-  warmup_steps: 3000

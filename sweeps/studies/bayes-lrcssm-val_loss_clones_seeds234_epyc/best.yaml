@@ -1,9 +1,0 @@
-# Best trial 60 of study 'bayes-lrcssm-val_loss_clones_seeds234_epyc' (objective 306.770).
-# Use it as a profile: python experiments/profile.py /work/main/sweeps/studies/bayes-lrcssm-val_loss_clones_seeds234_epyc/best.yaml  or  --profile /work/main/sweeps/studies/bayes-lrcssm-val_loss_clones_seeds234_epyc/best.yaml
-finetune:
-  actor_lr: 3.5761930164853522e-06
-  anchor: 0.3
-  critic_lr: 0.00011455080918583067
-  decay: constant
-  penalty: 0.0
-  warmup_steps: 3000

@@ -10,6 +10,7 @@ its outputs live (`Outputs`) and how the report names things (`Labels`).
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Callable
@@ -81,10 +82,8 @@ class Task:
         return action_scale(self.action_low, self.action_high)
 
     def setting(self, params: "Params", name: str):
-        """The value of the task setting `name` (`keys`) in `params`."""
-        from rtrrl.config import get_key  # rtrrl.config imports this module
-
-        return get_key(params, self.keys[name])
+        """The value of the task setting `name` (`keys`, a dotted params key) in `params`."""
+        return functools.reduce(getattr, self.keys[name].split("."), params)
 
     def censor_low(self, names) -> tuple[float, ...] | None:
         """Behaviour cloning's censoring bounds (`BCConfig.censor_low`) for the named action dimensions: their

@@ -12,7 +12,7 @@ schedule {constant, linear, cosine, exponential}; with --anchor also ours, the b
 actor learns are worse than the best trial's same laps (same seed, same lap, same action noise) with a
 one-sided Wilcoxon signed-rank p < 0.1 (`PRUNER`). The median rule pruned on noise here: the laps of trials at
 small actor rates differ by a few points, so half of them fell below the median and were stopped after
-three laps (session 10: 11 of 14 trials, at lap means of 674–681, the clone's own level). Needs pretrained
+three laps (2026-12-15, docs/notebook.md: 11 of 14 trials, at lap means of 674–681, the clone's own level). Needs pretrained
 checkpoints: without them it stops before any worker starts, naming the files and the `dvc repro` command
 that makes them.
 """
@@ -23,7 +23,7 @@ import functools
 
 import optuna
 
-from sweeps import driver
+from sweeps import driver, publish
 from sweeps.objective import Diverged
 
 #: The search space (the paper's Bayesian table): [low, high] log-uniform, or a list of choices.
@@ -89,7 +89,7 @@ def main(argv=None):
     print(f"study {args.study_name}: {driver.finished_trials(study)} trials finished, {remaining(args, study)} to "
           f"run with {args.workers} worker(s), {len(driver.trial_seeds(args, params))} seed(s) per trial")
     driver.run_workers(worker, args, open_study, functools.partial(remaining, args))
-    driver.finish(open_study(args), args)
+    publish.finish(open_study(args), args)
 
 
 if __name__ == "__main__":

@@ -64,7 +64,7 @@ def parser(description: str) -> argparse.ArgumentParser:
     p.add_argument("--cell", default="lru")
     p.add_argument("--objective", choices=OBJECTIVES, default="paired",
                    help="what a trial maximises over its seeds' evaluation episodes (sweeps/objective.py): the median "
-                        "of after − before per episode, or the median after (the studies published before session 15)")
+                        "of after − before per episode, or the median after (the studies published before 2026-12-21)")
     p.add_argument("--checkpoints", type=Path, default=CHECKPOINTS,
                    help="pretrained models, as the pipeline's pretrain stage writes them")
     p.add_argument("--best-out", type=Path, default=None, help="YAML of the best parameters (a profile)")
@@ -273,17 +273,6 @@ def describe(study, kind: str, args, space: dict):
                        "seeds_per_trial": args.seeds_per_trial, "draws": args.draws, "objective": args.objective,
                        "overrides": args.overrides, "checkpoints": str(args.checkpoints)}.items():
         study.set_user_attr(key, value)
-
-
-def finish(study, args):
-    """At a sweep's end: the best parameters (`write_best`) and the study's committed files (sweeps/publish.py)."""
-    from sweeps.publish import ARCHIVE, publish, study_folder
-
-    write_best(study, args.best_out)
-    meta = study.user_attrs
-    folder = publish(study, meta["kind"], meta["cell"], meta["profile"], meta["space"],
-                     study_folder(study.study_name, args.publish_dir or ARCHIVE))
-    print(f"study files: {folder}/")
 
 
 def write_best(study, path: Path | None) -> Path | None:

@@ -18,7 +18,7 @@ import itertools
 import optuna
 from optuna.trial import TrialState
 
-from sweeps import driver
+from sweeps import driver, publish
 from sweeps.objective import Diverged
 
 DONE = (TrialState.COMPLETE, TrialState.PRUNED)
@@ -125,7 +125,7 @@ def main(argv=None):
     done = enqueue_todo(study, points(grid_with(baseline), baseline, args.full))
     print(f"study {args.study_name}: {done} points done, {waiting(study)} queued, {args.workers} worker(s)")
     driver.run_workers(worker, args, open_study, waiting)
-    driver.finish(open_study(args), args)
+    publish.finish(open_study(args), args)
 
 
 if __name__ == "__main__":

@@ -11,7 +11,7 @@ compared on shared draws and one lucky draw does not pick the best trial):
   the study's user attribute `before.seedS`.
 - "median": the median evaluation return after fine-tuning: the statistic the paper reports (5 seeds × 3
   tracks), robust to one seed's crash (the mean of per-seed medians moved by ≈ 500 when one seed crashed on two
-  tracks). The studies published before session 15 used it.
+  tracks). The studies published before 2026-12-21 used it.
 Each episode's return after is kept, per seed (key "s", or "s.drawd" for draw d > 0), in the trial's user
 attribute `eval_returns` and in MLflow. Each lap writes
 its MLflow metric at once, so a killed trial's run keeps the laps it finished. Each lap in which the actor

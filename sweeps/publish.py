@@ -58,7 +58,7 @@ def importances(study) -> dict[str, float]:
 
 def busy_seconds(spans) -> float:
     """The length of the union of (start, end) datetime spans: the time at least one trial ran, so a study
-    resumed in another session does not count the time between (trials that ended, complete or pruned)."""
+    resumed later does not count the time between (trials that ended, complete or pruned)."""
     total, reach = 0.0, None
     for start, end in sorted(spans):
         if reach is None or start > reach:
@@ -145,6 +145,15 @@ def publish(study, kind: str, cell: str, profile: str | None, space: dict, folde
     copy_to_journal(study, folder / "study.journal")
     copy_clones(study, folder / "clones")
     return folder
+
+
+def finish(study, args):
+    """At a sweep's end: the best parameters (`write_best`) and the study's committed files (sweeps/publish.py)."""
+    driver.write_best(study, args.best_out)
+    meta = study.user_attrs
+    folder = publish(study, meta["kind"], meta["cell"], meta["profile"], meta["space"],
+                     study_folder(study.study_name, args.publish_dir or ARCHIVE))
+    print(f"study files: {folder}/")
 
 
 def main(argv=None):

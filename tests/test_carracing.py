@@ -264,7 +264,8 @@ def test_a_diverged_lap_stops_the_run_and_is_not_recorded(tmp_path):
 def test_the_scripted_drivers_stay_on_the_road_the_expert_drives_better_and_the_command_prints_the_returns(capsys):
     """The demonstrator drives (a broken controller leaves the road or stands still) and says how well; the
     expert, the measure of what the modified reward leaves to gain, is faster and closer to the centreline."""
-    from rtrrl.envs.drivers import AverageHumanDriver, ExpertDriver, drive, main
+    from experiments.studies.scripted_drivers import main
+    from rtrrl.envs.drivers import AverageHumanDriver, ExpertDriver, drive
 
     env = make_carracing(0.1)
     row, expert = (drive(env, driver, track=1, frames=300) for driver in (AverageHumanDriver(seed=0), ExpertDriver()))

@@ -16,7 +16,7 @@ or a folder of session folders. Fields of a frame file:
 The model sees `data * filtered_owp_mask`, as in the dataset's code (a mask of `data`'s spatial shape first gets
 a channel axis of length 1), pooled over k × k blocks to the model's (64, 128, 2), the pooled value of a block B:
 
-  * binary event frames (integer, every value of the session 0/1): OR, f_B = max_{p∈B} f_p: an event somewhere
+  * binary event frames (integer, the session's values all 0 or 1): OR, f_B = max_{p∈B} f_p: an event somewhere
     in the block, what a 64 × 128 sensor's binary frame shows; uint8 ∈ {0, 1}, the simulator's format;
   * event counts (integer, some value of the session > 1): sum, f_B = Σ_{p∈B} f_p: the block's events; float32;
   * time surfaces (float): max, f_B = max_{p∈B} f_p: the value of the block's most recent event (averaging would

@@ -4,7 +4,7 @@ scripted expert measures how much return the modified reward leaves to gain.
 Both scripted drivers read the car's true pose (not the pixels) and steer by pure pursuit on the centreline
 keypoints with a look-ahead. The average human steers through a reaction delay with Ornstein–Uhlenbeck steering
 noise and holds a noisy, drifting target speed with proportional gas and brake pedals. It drives laps but
-wobbles, cuts corners and drives slowly — clearly below an expert. Measured with `python -m rtrrl.envs.drivers`
+wobbles, cuts corners and drives slowly — clearly below an expert. Measured with `python experiments/studies/scripted_drivers.py`
 (driver seed 0, 1000-frame episodes): standard returns 682–874 on tracks 0–3 (mean 785) and 709 / 711 / 896 on
 the evaluation tracks 10001–10003, speed ≈ 44, no lap inside 1000 frames; modified (k = 0.1) 443 / 464 / 652.
 The expert (`--driver expert`) has no noise and no delay, a shorter look-ahead, and slows for the curve it sees
@@ -149,36 +149,3 @@ def drive(env: gym.Env, driver, track: int, frames: int = 1000) -> dict:
 
 
 DRIVERS = {"average-human": lambda seed: AverageHumanDriver(seed=seed), "expert": lambda seed: ExpertDriver()}
-
-
-def main(argv=None):
-    import argparse
-
-    from rtrrl.config import Params
-    from rtrrl.envs.carracing import RENDERERS, make_carracing
-
-    parser = argparse.ArgumentParser(description="Drive a scripted driver on CarRacing tracks and print its returns: "
-                                     "the average human (how good the demonstrations are) or the expert (how much "
-                                     "the modified reward leaves to gain).")
-    parser.add_argument("--driver", choices=sorted(DRIVERS), default="average-human")
-    parser.add_argument("--tracks", type=int, nargs="+", default=[0, 1, 2, 3, 4, 10001, 10002, 10003])
-    parser.add_argument("--seed", type=int, default=0, help="the average human's seed (its noise)")
-    env = Params().env
-    parser.add_argument("--penalty-k", type=float, default=env.penalty_k, help="centreline penalty k (env.penalty_k)")
-    parser.add_argument("--renderer", choices=RENDERERS, default=env.renderer, help="env.renderer")
-    args = parser.parse_args(argv)
-    env = make_carracing(args.penalty_k, renderer=args.renderer)
-    make = DRIVERS[args.driver]
-    rows = [drive(env, make(args.seed), track) for track in args.tracks]
-    env.close()
-    print("| track | modified | standard | frames | lap finished | speed |\n|---|---|---|---|---|---|")
-    for r in rows:
-        print(f"| {r['track']} | {r['return']:.0f} | {r['return_standard']:.0f} | {r['frames']} | "
-              f"{'yes' if r['lap_finished'] else 'no'} | {r['speed']:.1f} |")
-    print(f"median modified {np.median([r['return'] for r in rows]):.0f}, standard "
-          f"{np.median([r['return_standard'] for r in rows]):.0f}; {sum(r['lap_finished'] for r in rows)} of "
-          f"{len(rows)} laps finished")
-
-
-if __name__ == "__main__":
-    main()

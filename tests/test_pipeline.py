@@ -98,3 +98,34 @@ def test_smoke_pipeline_with_dvc_repro_in_a_clone(tmp_path):
     ended = [lap["time"] for lap in summary["laps"]]
     assert [m.timestamp for m in laps] == [int(t * 1000) for t in ended] and ended[0] < ended[1]
     assert finetune.data.params["finetune.laps"] == "2"
+
+
+@pytest.mark.slow
+def test_the_recommended_profile_builds_paper_like_clones_and_fine_tunes_them_with_its_recipe(tmp_path):
+    """`profile.py smoke recommended` (the smoke sizes, then the recipe) and `dvc repro` of one member: the clone is
+    the epoch of lowest validation loss of 8, and the fine-tuning stage runs the recipe (its params in MLflow)."""
+    import yaml
+
+    from rtrrl.checkpoint import load_model
+
+    clone = tmp_path / "clone"
+    subprocess.run(["git", "clone", "-q", str(ROOT), str(clone)], check=True)
+    env = {**os.environ, "DVC_NO_ANALYTICS": "1", "PYTHONPATH": str(clone)}
+    env.pop("MLFLOW_TRACKING_URI", None)
+    run([sys.executable, "experiments/profile.py", "smoke", "recommended"], clone, env)
+    run(["dvc", "repro", "finetune@lrcssm-0"], clone, env)  # with the stages it needs: demos, pretrain
+    *_, meta = load_model(clone / "checkpoints/pretrain/lrcssm_0.eqx")
+    history = meta["history"]
+    scored = [row for row in history if "score" in row]
+    (kept,) = [row for row in history if row.get("best")]
+    assert len(history) == 8 and len(scored) >= 2 and kept["val_loss"] == min(row["val_loss"] for row in scored)
+
+    import mlflow
+
+    client = mlflow.MlflowClient(f"sqlite:///{clone / 'mlflow.db'}")
+    runs = client.search_runs([client.get_experiment_by_name("rtrrl").experiment_id])
+    (finetune,) = [r for r in runs if r.data.tags.get("rtrrl.stage") == "finetune" and "mlflow.parentRunId" in r.data.tags]
+    recipe = yaml.safe_load((ROOT / "experiments/profiles/recommended.yaml").read_text())
+    for section in ("finetune", "env"):
+        for key, value in recipe[section].items():
+            assert finetune.data.params[f"{section}.{key}"] == str(value), key

@@ -427,6 +427,7 @@ class CompiledAgent:
     flat: Flattener
     begin: Any  # (Buffers, obs) -> (Buffers, action)
     step: Any  # (Buffers, obs_next, r, term, trunc, obs_start) -> (Buffers, action, metrics)
+    action: Any = None  # Buffers -> the action of the state's current sample (a resumed run's first action)
 
     @classmethod
     def build(cls, agent: Agent, example: AgentState, encode=None, vmapped: bool = False) -> "CompiledAgent":
@@ -451,11 +452,14 @@ class CompiledAgent:
             s, a, m = agent.step(flat.unpack(buffers), x_next, reward, terminated, truncated, x_start, axis)
             return flat.pack(s), a, m
 
+        def action(buffers):
+            return agent._action(flat.unpack(buffers).u)
+
         if vmapped:
-            begin, step = jax.vmap(begin), jax.vmap(step, axis_name=axis)
+            begin, step, action = jax.vmap(begin), jax.vmap(step, axis_name=axis), jax.vmap(action)
         # not donated: an output aliased to the input makes XLA copy the whole input buffer first (the parts
         # that do not change, e.g. θ_pre, are read from it while the output is written)
-        return cls(agent, flat, jax.jit(begin), jax.jit(step))
+        return cls(agent, flat, jax.jit(begin), jax.jit(step), jax.jit(action))
 
     def pack(self, s: AgentState) -> Buffers:
         return self.flat.pack(s)

@@ -24,6 +24,7 @@ line and at rest, whenever it is more than `d_max` off the line; it is counted a
 
 from __future__ import annotations
 
+import pickle
 from dataclasses import dataclass, field
 
 import cv2
@@ -268,6 +269,22 @@ class LineTracking(gym.Env):
             self._frame = self.dvs.reset(self.image)
         self.lap_steps, self.lap_interventions = 0, 0
         return self._frame, {"laps": self.laps.laps, "pose": self.pose()}
+
+    #: What changes as the car drives (the rest is made from the config): pose, speed and steering, the clock, the
+    #: lap counter, the event camera (its reference, noise generator and clock), the last image and event frame,
+    #: and the sun's random generator.
+    _STATE = ("x", "y", "yaw", "v", "steer", "near_index", "time", "laps", "lap_steps", "lap_interventions",
+              "_started", "image", "_frame", "dvs", "_np_random", "_np_random_seed")
+
+    def get_state(self) -> bytes:
+        """Everything the next steps depend on, so that `set_state` continues exactly here (a resumed run)."""
+        return pickle.dumps({name: getattr(self, name, None) for name in self._STATE})
+
+    def set_state(self, state: bytes):
+        """Go on from `get_state`'s bytes; returns the current observation."""
+        for name, value in pickle.loads(state).items():
+            setattr(self, name, value)
+        return self._frame
 
     def step(self, action):
         cfg, car = self.config, self.config.car

@@ -5,12 +5,18 @@ model (actor + optional frozen encoder) and the agent configuration. The run fol
 
     laps.jsonl   one JSON summary per finished lap (return, standard return, TD-error/entropy statistics, …)
     laps.npz     per-lap traces (e.g. the car's x, y, on-road flag), key "lap_NNN"
-    state.npz    the agent's flat buffers after the last finished lap, with the lap count, env step count and
-                 the lap summaries: the commit point of a lap (laps.jsonl is written after it)
+    state.npz    the agent's flat buffers after the last finished lap, with the lap count, env step count, the
+                 lap summaries and, for an environment that can save its state (`env.unwrapped.get_state()`,
+                 LineTracking: the car goes on where the lap ended), that state: the commit point of a lap
+                 (laps.jsonl is written after it)
     actor.eqx    the fine-tuned model, in the pretraining checkpoint format (evaluate it like any other)
 
 A run that is killed continues from the last finished lap: nothing finished is lost, the unfinished lap
-is driven again from its start.
+is driven again from its start, and the resumed run is bit-identical to one that was never killed (laps,
+evaluations, weights): the agent's buffers hold every random key, optimiser and schedule count and recurrent
+state; the environment is put back where the lap ended (its saved state, or the seeded reset of the next lap,
+the same reset the uninterrupted run made), and the next lap starts with the action the last step sampled.
+A state file that cannot be read is a `CheckpointError` naming it.
 """
 
 from __future__ import annotations
@@ -29,7 +35,7 @@ import numpy as np
 from tqdm import tqdm
 
 from rtrrl.agent import Agent, AgentConfig
-from rtrrl.checkpoint import save_model
+from rtrrl.checkpoint import CheckpointError, save_model
 from rtrrl.flat import Buffers
 from rtrrl.model import BCModel, ModelSpec
 from rtrrl.train.online import OnlineLearner, run_episodes
@@ -59,33 +65,43 @@ class LapCheckpoints:
         self.traces_file = self.folder / "laps.npz"
 
     def load(self) -> tuple[list[dict], dict, Buffers | None, int]:
-        """(lap summaries, lap traces, buffers, env steps) of the last finished lap; empty for a new run."""
+        """(lap summaries, lap traces, buffers, env steps) of the last finished lap; empty for a new run. The
+        environment's saved state, if any, is `env_state` afterwards (None: none saved)."""
+        self.env_state = None
         if not self.state_file.exists():
             return [], {}, None, 0
-        with np.load(self.state_file) as data:
-            laps, env_steps = int(data["laps"]), int(data["env_steps"])
-            buffers = Buffers(jnp.asarray(data["real"]), jnp.asarray(data["bits"]))
-            committed = json.loads(str(data["summaries"])) if "summaries" in data.files else None
-        if committed is None:  # a run folder from before the summaries were committed with the state
-            lines = self.laps_file.read_text().splitlines() if self.laps_file.exists() else []
-            committed = [json.loads(line) for line in lines[:laps]]
-        traces = {}
-        if self.traces_file.exists():
-            with np.load(self.traces_file) as data:
-                traces = {k: data[k] for k in data.files if int(k.split("_")[1]) < laps}
+        try:
+            with np.load(self.state_file) as data:
+                laps, env_steps = int(data["laps"]), int(data["env_steps"])
+                buffers = Buffers(jnp.asarray(data["real"]), jnp.asarray(data["bits"]))
+                committed = json.loads(str(data["summaries"])) if "summaries" in data.files else None
+                if "env_state" in data.files:
+                    self.env_state = data["env_state"].tobytes()
+            if committed is None:  # a run folder from before the summaries were committed with the state
+                lines = self.laps_file.read_text().splitlines() if self.laps_file.exists() else []
+                committed = [json.loads(line) for line in lines[:laps]]
+            traces = {}
+            if self.traces_file.exists():
+                with np.load(self.traces_file) as data:
+                    traces = {k: data[k] for k in data.files if int(k.split("_")[1]) < laps}
+        except Exception as err:  # noqa: BLE001 — a damaged run folder: one line naming the file
+            raise CheckpointError(f"{self.folder}: its lap checkpoint cannot be read ({type(err).__name__}: {err}); "
+                                  "delete the folder to start the run again") from None
         if len(committed) != laps:
-            raise RuntimeError(f"{self.laps_file}: {len(committed)} laps logged but {self.state_file} holds {laps}")
+            raise CheckpointError(f"{self.laps_file}: {len(committed)} laps logged but {self.state_file} holds {laps}")
         return committed, traces, buffers, env_steps
 
-    def save(self, summaries: list[dict], traces: dict, buffers: Buffers, env_steps: int):
+    def save(self, summaries: list[dict], traces: dict, buffers: Buffers, env_steps: int,
+             env_state: bytes | None = None):
         real, bits = (np.asarray(b) for b in buffers)
         if not np.all(np.isfinite(real)):
             raise FloatingPointError(f"refusing to checkpoint a non-finite agent state to {self.state_file}")
         # state.npz is the commit point (it carries the summaries too); laps.jsonl follows it, so a process
         # killed between the writes never shows a lap there that a resumed run would do again
+        extra = {} if env_state is None else {"env_state": np.frombuffer(env_state, np.uint8)}
         _atomic_savez(self.traces_file, **traces)
         _atomic_savez(self.state_file, real=real, bits=bits, laps=len(summaries), env_steps=env_steps,
-                      summaries=json.dumps(summaries))
+                      summaries=json.dumps(summaries), **extra)
         tmp = self.laps_file.with_name(self.laps_file.name + ".tmp")
         tmp.write_text("".join(json.dumps(s) + "\n" for s in summaries))
         tmp.replace(self.laps_file)
@@ -117,6 +133,7 @@ class LapRun:
                  summarise_trace: Callable[[np.ndarray], dict] | None = None):
         self.store = LapCheckpoints(folder)
         self.summaries, self.traces, self.buffers, self.env_steps = self.store.load()
+        self.env = env
         counter = step_counter(env) if step_counter else None
         if counter is not None:
             counter.total_steps = self.env_steps
@@ -141,7 +158,7 @@ class LapRun:
         self.summaries.append({"lap": lap, **summary, "time": time.time()})  # when the lap ended (epoch seconds)
         if trace:
             self.traces[f"lap_{lap:03d}"] = np.asarray(trace, np.float32)
-        self.store.save(self.summaries, self.traces, buffers, self.env_steps)
+        self.store.save(self.summaries, self.traces, buffers, self.env_steps, env_state(self.env))
         self.bar.update(1)
         self.bar.set_postfix(lap=lap, ret=f"{summary['return']:.1f}")
         if self.on_lap is not None:
@@ -153,6 +170,22 @@ class LapRun:
         tuned = eqx.tree_at(lambda m: m.actor, model, actor)
         save_model(self.store.folder / "actor.eqx", spec, tuned, {"laps": len(self.summaries), **meta})
         return self.summaries
+
+
+def env_state(env) -> bytes | None:
+    """The environment's state where it can save one (`env.unwrapped.get_state()`), else None."""
+    get = getattr(getattr(env, "unwrapped", None), "get_state", None)
+    return None if get is None else get()
+
+
+def resume_env(env, state: bytes | None, seed: int | None):
+    """Put `env` where a checkpointed run left it, at the next lap's start; returns that lap's first observation:
+    the saved state restored after a reset (`env.unwrapped.set_state`), or the seeded reset of that lap, the
+    one the uninterrupted run made (CarRacing)."""
+    obs, _ = env.reset(seed=seed)
+    if state is not None and hasattr(env.unwrapped, "set_state"):
+        obs = env.unwrapped.set_state(state)
+    return obs
 
 
 def frozen_encoder(model: BCModel):
@@ -227,8 +260,11 @@ def run_laps(
         run.lap_done({**summary, **extra}, log.trace, driver.buffers)
 
     if run.remaining > 0:
+        start = None
+        if run.buffers is not None:  # resumed: on from the checkpoint, as if never stopped
+            start = driver.resume(resume_env(env, run.store.env_state, reset_seed(0)))
         run_episodes(env, driver, reset_seed, episodes=run.remaining,
-                     summed_info=summed_info, record=record, on_episode=lap_done)
+                     summed_info=summed_info, record=record, on_episode=lap_done, start=start)
     return run.finish(spec, model, driver.actor, {"stage": algorithm.stage, "seed": seed})
 
 

@@ -6,7 +6,9 @@ obs_start)` takes the transition into `obs` and returns (the next action, the st
 `obs_start` is the next episode's first observation when the episode ended and the loop reset the
 environment, else None; at an episode end the next action is None (the loop calls `begin(obs_start)` after
 `end()`), or, for a driver that restarts itself in its step (RTRRL, in the same jitted call), the next
-episode's first action. `end()` returns the driver's additions to the episode's summary. Per step the host
+episode's first action. `end()` returns the driver's additions to the episode's summary. `resume(obs)` gives the
+first action of a run resumed from a checkpoint taken at an episode's end, with the environment restored to the
+next episode's start `obs` (RTRRL: the action its last step sampled there; PPO: `begin(obs)`). Per step the host
 does only what it must: hand the action to the environment and the observation back (RTRRL: one
 host-to-device copy in the observation's own dtype, uint8 event frames 16 KiB, not 64; the compiled step
 converts, the encoder's `prepare`), and time both sides.
@@ -33,6 +35,8 @@ class Driver(Protocol):
     def step(self, obs, reward: float, terminated: bool, truncated: bool, obs_start): ...
 
     def end(self) -> dict: ...
+
+    def resume(self, obs): ...
 
 
 def _numeric(value) -> bool:
@@ -104,6 +108,7 @@ def run_episodes(
     summed_info: tuple[str, ...] | None = (),
     record: Callable | None = None,
     on_episode: Callable[[int, dict, EpisodeLog], None] | None = None,
+    start=None,
 ) -> list[dict]:
     """Drive `episodes` episodes, or `steps` environment steps (the unfinished episode is not summarised);
     returns the summary of each finished episode.
@@ -111,12 +116,17 @@ def run_episodes(
     Episode i starts from `env.reset(seed=reset_seed(i))`; with `reset_after_last` the environment is reset
     after the last episode too (for a driver whose last step restarts at the next start). `record(env, info)`
     is stored per step in the episode's trace; `on_episode(index, summary, log)` is called at each episode
-    end, after the driver's `end()`, with the episode's `EpisodeLog` (its trace, its info sums).
+    end, after the driver's `end()`, with the episode's `EpisodeLog` (its trace, its info sums). `start` (the
+    first episode's first action, for an environment that the caller has put at that episode's start) replaces
+    the first reset and `driver.begin`: a resumed run goes on exactly where its checkpoint stopped.
     """
     if (steps is None) == (episodes is None):
         raise ValueError("give exactly one of steps or episodes")
-    obs, _ = env.reset(seed=reset_seed(0))
-    action = driver.begin(obs)
+    if start is None:
+        obs, _ = env.reset(seed=reset_seed(0))
+        action = driver.begin(obs)
+    else:
+        action = start
     new_log = lambda: EpisodeLog(driver.metric_names, driver.gamma)
     logs, current, t = [], new_log(), 0
     while (steps is None or t < steps) and (episodes is None or len(logs) < episodes):
@@ -175,6 +185,12 @@ class OnlineLearner:
 
     def end(self) -> dict:
         return {}
+
+    def resume(self, obs):
+        """The first action after a checkpoint taken at an episode's end: the step that ended the episode already
+        restarted both networks at the next episode's first observation `obs` and sampled its action, so
+        observing `obs` again (`begin`) would draw another sample."""
+        return self.agent.action(self.buffers)
 
 
 def run_online(

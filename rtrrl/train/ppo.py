@@ -265,6 +265,10 @@ class PPOLearner:
             stored[name].append(value)
         return action
 
+    def resume(self, obs):
+        """A checkpoint is taken after a lap's update, before the next lap begins: begin it."""
+        return self.begin(obs)
+
     def step(self, obs, reward, terminated, truncated, obs_start):
         self.steps["reward"].append(reward)
         if not (terminated or truncated):

@@ -2,10 +2,17 @@
 # -> evaluate -> report;
 # LineTracking (lt_*): the same stages on the simulated RoboRacer, plus the steering + sun shift.
 # Profiles: python experiments/profile.py smoke|paper, then dvc repro.
+# check_params runs first: every stage depends on its params.ok, so a bad params.yaml stops `dvc repro` before DVC
+# deletes any stage's outputs; it also says how long the whole pipeline takes on this profile.
 stages:
+  check_params:
+    cmd: python experiments/check.py
+    deps: [params.yaml, experiments/check.py, experiments/estimate.py, rtrrl/config.py]
+    outs: [params.ok]
+
   demos:
     cmd: python experiments/stage.py demos
-    deps: [experiments/stage.py, experiments/demos.py, rtrrl/envs, rtrrl/data]
+    deps: [params.ok, experiments/stage.py, experiments/demos.py, rtrrl/envs, rtrrl/data]
     params: [demos]
     outs: [data/carracing/demos]
 
@@ -14,7 +21,7 @@ stages:
       cell: ${cells}
       seed: ${seeds}
     cmd: python experiments/stage.py pretrain --cell ${item.cell} --seed ${item.seed}
-    deps: [data/carracing/demos, experiments/pretrain.py, rtrrl]
+    deps: [params.ok, data/carracing/demos, experiments/pretrain.py, rtrrl]
     params: [model, pretrain]
     outs:
       - checkpoints/pretrain/${item.cell}_${item.seed}.eqx
@@ -30,6 +37,7 @@ stages:
       seed: ${seeds}
     cmd: python experiments/stage.py evaluate --model pretrained --cell ${item.cell} --seed ${item.seed}
     deps:
+      - params.ok
       - checkpoints/pretrain/${item.cell}_${item.seed}.eqx
       - experiments/evaluate.py
     params: [env]
@@ -45,6 +53,7 @@ stages:
       seed: ${seeds}
     cmd: python experiments/stage.py finetune --cell ${item.cell} --seed ${item.seed}
     deps:
+      - params.ok
       - checkpoints/pretrain/${item.cell}_${item.seed}.eqx
       - experiments/finetune.py
     params: [env, finetune]
@@ -60,6 +69,7 @@ stages:
       seed: ${seeds}
     cmd: python experiments/stage.py evaluate --model finetuned --cell ${item.cell} --seed ${item.seed}
     deps:
+      - params.ok
       - runs/finetune/${item.cell}_${item.seed}
       - experiments/evaluate.py
     params: [env]
@@ -75,6 +85,7 @@ stages:
       seed: ${seeds}
     cmd: python experiments/stage.py shift --cell ${item.cell} --seed ${item.seed}
     deps:
+      - params.ok
       - checkpoints/pretrain/${item.cell}_${item.seed}.eqx
       - experiments/finetune.py
     params: [env, finetune, shift]
@@ -90,6 +101,7 @@ stages:
       seed: ${seeds}
     cmd: python experiments/stage.py ppo --cell ${item.cell} --seed ${item.seed}
     deps:
+      - params.ok
       - checkpoints/pretrain/${item.cell}_${item.seed}.eqx
       - experiments/finetune.py
     params: [env, finetune, ppo]
@@ -105,6 +117,7 @@ stages:
       seed: ${seeds}
     cmd: python experiments/stage.py evaluate --model ppo --cell ${item.cell} --seed ${item.seed}
     deps:
+      - params.ok
       - runs/ppo/${item.cell}_${item.seed}
       - experiments/evaluate.py
     params: [env]
@@ -116,7 +129,7 @@ stages:
 
   lt_demos:
     cmd: python experiments/stage.py --task linetracking demos
-    deps: [experiments/stage.py, experiments/demos.py, rtrrl/envs, rtrrl/data, rtrrl/logs]
+    deps: [params.ok, experiments/stage.py, experiments/demos.py, rtrrl/envs, rtrrl/data, rtrrl/logs]
     params: [demos.driver_seed, linetracking]
     outs: [data/linetracking/demos]
 
@@ -125,7 +138,7 @@ stages:
       cell: ${linetracking.cells}
       seed: ${seeds}
     cmd: python experiments/stage.py --task linetracking pretrain --cell ${item.cell} --seed ${item.seed}
-    deps: [data/linetracking/demos, experiments/pretrain.py, rtrrl]
+    deps: [params.ok, data/linetracking/demos, experiments/pretrain.py, rtrrl]
     params: [model, pretrain]
     outs:
       - checkpoints/linetracking/pretrain/${item.cell}_${item.seed}.eqx
@@ -141,6 +154,7 @@ stages:
       seed: ${seeds}
     cmd: python experiments/stage.py --task linetracking evaluate --model pretrained --cell ${item.cell} --seed ${item.seed}
     deps:
+      - params.ok
       - checkpoints/linetracking/pretrain/${item.cell}_${item.seed}.eqx
       - experiments/evaluate.py
     params: [linetracking]
@@ -157,6 +171,7 @@ stages:
       seed: ${seeds}
     cmd: python experiments/stage.py --task linetracking finetune --cell ${item.cell} --seed ${item.seed}
     deps:
+      - params.ok
       - checkpoints/linetracking/pretrain/${item.cell}_${item.seed}.eqx
       - experiments/finetune.py
     params: [linetracking, finetune]
@@ -172,6 +187,7 @@ stages:
       seed: ${seeds}
     cmd: python experiments/stage.py --task linetracking evaluate --model finetuned --cell ${item.cell} --seed ${item.seed}
     deps:
+      - params.ok
       - runs/linetracking/finetune/${item.cell}_${item.seed}
       - experiments/evaluate.py
     params: [linetracking]
@@ -189,6 +205,7 @@ stages:
       kind: [shift, shift_sun]
     cmd: python experiments/stage.py --task linetracking ${item.kind} --cell ${item.cell} --seed ${item.seed}
     deps:
+      - params.ok
       - checkpoints/linetracking/pretrain/${item.cell}_${item.seed}.eqx
       - experiments/finetune.py
     params: [linetracking, finetune]
@@ -200,7 +217,7 @@ stages:
 
   report:
     cmd: python reports/make_report.py
-    deps: [reports/make_report.py, reports/hyperparameters.py, reports/centreline_table.py, experiments/studies/archive, metrics, runs, checkpoints,
+    deps: [params.ok, reports/make_report.py, reports/hyperparameters.py, reports/centreline_table.py, experiments/studies/archive, metrics, runs, checkpoints,
            data/carracing/demos, data/linetracking/demos]
     params: [cells, seeds, linetracking.cells]
     outs:

@@ -5,21 +5,40 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import sys
 from concurrent.futures import ProcessPoolExecutor
 from multiprocessing import get_context
 from pathlib import Path
 
 from experiments.profiles import profile_file
-from rtrrl.cli import Flag, add_flags, add_params_arguments, params_from_args
+from rtrrl.checkpoint import CheckpointError
+from rtrrl.cli import Flag, add_flags, add_params_arguments, default_params, params_from_args
+from rtrrl.config import ConfigError, Params
+from rtrrl.data.checked_npz import DemoFormatError
+from rtrrl.logs.reader import RunLogError
 from rtrrl.runtime import exit_with_parent, pin_to_one_core
 from rtrrl.tasks import DEFAULT_TASK, TASKS
+
+#: What a command reports in one line with exit code 1, not as a traceback: an input that is not what it should be
+#: (a checkpoint, a lap checkpoint, params, demonstrations, a run log) or a run whose numbers are not a result
+#: (`rtrrl.train.lap_run.RunDiverged`, a FloatingPointError: a non-finite state is never checkpointed).
+ONE_LINE_ERRORS = (CheckpointError, ConfigError, DemoFormatError, RunLogError, FloatingPointError)
+
+
+def run_command(main, argv=None):
+    """`main(argv)` with the `ONE_LINE_ERRORS` as `error: MESSAGE` and exit code 1 (the commands' `__main__`)."""
+    try:
+        return main(argv)
+    except ONE_LINE_ERRORS as err:
+        sys.exit(f"error: {err}")
 
 RENDERER_FLAG = Flag("--renderer", "env.renderer", "CarRacing renderer: fast (ours: byte-identical frames, ≈ 3× "
                      "faster steps) or stock (gymnasium's CarRacing-v3)")
 EVENT_FRAME_FLAG = Flag("--event-frame-every", "linetracking.event_frame_every", "log every N-th event frame (0: none)")
 PENALTY_K_FLAG = Flag("--penalty-k", "env.penalty_k", "centreline penalty factor k")
 ENV_FLAGS = {
-    "CarRacing": [PENALTY_K_FLAG, Flag("--lap-steps", "env.lap_steps", "step limit of one lap (episode)"), RENDERER_FLAG,
+    "CarRacing": [PENALTY_K_FLAG, Flag("--lap-steps", "env.lap_steps", "step limit of one lap (episode)"),
+                  RENDERER_FLAG,
                   Flag("--tile-shaping", "env.tile_shaping", "learners add potential-based shaping of the tile reward "
                        "(returns and logs stay the environment's)"),
                   Flag("--eval-every-lap", "env.eval_every_lap", "fine-tuning evaluates the mode on the evaluation "
@@ -58,11 +77,26 @@ PPO_FLAGS = [
 ]
 
 
-def command_parser(doc: str) -> argparse.ArgumentParser:
-    """A parser with the module docstring as its description, --task, --params and --set."""
+#: The settings of the experiment commands, as of the pipeline's stages: the repository's params.yaml.
+PARAMS_YAML = Path(__file__).resolve().parents[1] / "params.yaml"
+
+
+def shown_params(default: Path | None) -> Params:
+    """What a command's flags show as their defaults: its default params file's values (the paper profile when
+    the file is missing or bad: the command itself then says why)."""
+    try:
+        return default_params(default)
+    except ConfigError:
+        return Params()
+
+
+def command_parser(doc: str, params: Path | None | bool = True) -> argparse.ArgumentParser:
+    """A parser with the module docstring as its description, --task, --params (default: the file `params`; True: the
+    repository's params.yaml, `PARAMS_YAML`; None: the paper profile, for the study scripts, whose archived commands
+    assume it) and --set."""
     parser = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--task", choices=sorted(TASKS), default=DEFAULT_TASK)
-    add_params_arguments(parser)
+    add_params_arguments(parser, PARAMS_YAML if params is True else params)
     return parser
 
 
@@ -112,7 +146,9 @@ def pinned_pool(jobs: int) -> ProcessPoolExecutor:
 
 
 def add_groups(parser: argparse.ArgumentParser, groups: dict[str, list[Flag]]) -> list[Flag]:
-    """Each group of flags under its title; returns all of them."""
+    """Each group of flags under its title, showing the defaults of the params the parser starts from; returns all
+    of them."""
+    base = shown_params(parser.get_default("params_default"))
     for title, flags in groups.items():
-        add_flags(parser.add_argument_group(title), flags)
+        add_flags(parser.add_argument_group(title), flags, base)
     return [flag for flags in groups.values() for flag in flags]

@@ -7,14 +7,14 @@
 CarRacing: one .npz per episode (rtrrl/data/carracing_demos.py). LineTracking: one MMDVS-LF session folder per
 episode (one .npz per event frame, rtrrl/data/mmdvs.py) driven by scripted non-experts whose style and line
 layout cycle through `--styles` and `--layouts`; each session's run is also logged to session_NNN/log.mcap
-(rtrrl/recording.py). Defaults are the paper profile's (params.yaml in git; --params, --set as for every command).
+(rtrrl/recording.py). Defaults are params.yaml's, as for `dvc repro` (--params, --set as for every command).
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
-from experiments.common import EVENT_FRAME_FLAG, RENDERER_FLAG, add_groups, command_parser
+from experiments.common import EVENT_FRAME_FLAG, RENDERER_FLAG, add_groups, command_parser, run_command
 from rtrrl.cli import Flag, params_from_args
 from rtrrl.envs.carracing import DEMO_SEEDS
 from rtrrl.stages import run_demos
@@ -33,7 +33,7 @@ LINETRACKING_FLAGS = [
 
 
 def parse_args(argv=None):
-    """The arguments, with `params`: the paper profile (or --params) with the flags' keys set; the recording
+    """The arguments, with `params`: params.yaml (or --params) with the flags' keys set; the recording
     options checked."""
     parser = command_parser(__doc__)
     parser.add_argument("--out", type=Path, required=True, help="folder for the episodes / sessions")
@@ -62,4 +62,4 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    main()
+    run_command(main)

@@ -6,7 +6,7 @@
 
 CarRacing: one episode on each of the fixed, unseen evaluation tracks. LineTracking: `--laps` consecutive
 laps from the start line (a lap is an episode), logged to an MCAP file when `--log` is given. Defaults are
-the paper profile's (params.yaml in git; --params FILE starts from another, --set KEY=VALUE sets any key).
+params.yaml's, as for `dvc repro` (--params FILE starts from another, --set KEY=VALUE sets any key).
 """
 
 from __future__ import annotations
@@ -20,6 +20,7 @@ from experiments.common import (
     add_groups,
     command_parser,
     pin_unless_all_cores,
+    run_command,
 )
 from rtrrl.cli import Flag, params_from_args
 from rtrrl.stages import run_evaluate
@@ -32,7 +33,7 @@ EPISODE_FLAGS = [
 
 
 def parse_args(argv=None):
-    """The arguments, with `params`: the paper profile (or --params) with the flags' keys set."""
+    """The arguments, with `params`: params.yaml (or --params) with the flags' keys set."""
     parser = command_parser(__doc__)
     parser.add_argument("--checkpoint", type=Path, required=True)
     parser.add_argument("--out", type=Path, required=True, help="JSON with per-episode returns")
@@ -58,4 +59,4 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    main()
+    run_command(main)

@@ -8,7 +8,7 @@ baseline with --algo ppo (the RTRRL group's γ, λ, learning rates, entropy and 
     python experiments/finetune.py --task linetracking --checkpoint checkpoints/linetracking/pretrain/lrcssm_0.eqx \\
         --out runs/linetracking/finetune/lrcssm_0 --laps 10 [--shift-delta 0.1 --shift-after 10000 --sun]
 
-Defaults are the paper profile's (params.yaml in git; --params FILE starts from another). With --shift-delta
+Defaults are params.yaml's, as for `dvc repro` (--params FILE starts from another). With --shift-delta
 (or --sun) the run is the shift stage: --laps then sets its laps. Rerunning the same command after a crash
 continues from the last finished lap. A LineTracking run writes its MCAP log to OUT/log.mcap (a resumed run
 to OUT/log.from-lap-NNN.mcap, so that no log is overwritten).
@@ -26,6 +26,7 @@ from experiments.common import (
     add_groups,
     command_parser,
     pin_unless_all_cores,
+    run_command,
 )
 from rtrrl.cli import Flag, params_from_args
 from rtrrl.stages import SHIFTED, run_finetune
@@ -52,7 +53,7 @@ def stage_of(args) -> str:
 
 
 def parse_args(argv=None):
-    """The arguments, with `params`: the paper profile (or --params) with the flags' keys set."""
+    """The arguments, with `params`: params.yaml (or --params) with the flags' keys set."""
     parser = command_parser(__doc__)
     parser.add_argument("--checkpoint", type=Path, required=True, help="pretrained model (experiments/pretrain.py)")
     parser.add_argument("--out", type=Path, required=True, help="run folder (laps.jsonl, state.npz, actor.eqx)")
@@ -63,8 +64,9 @@ def parse_args(argv=None):
     parser.add_argument("--sun", action="store_true",
                         help="LineTracking: a bright drifting patch and brightness flicker (the shift_sun stage)")
     flags = add_groups(parser, {"run": RUN_FLAGS, **ENV_FLAGS, "distribution shift": SHIFT_FLAGS,
-                                "RTRRL (defaults: the paper's table)": FINETUNE_FLAGS,
-                                "PPO baseline (--algo ppo; γ, λ (GAE), learning rates, entropy, penalty: above)": PPO_FLAGS})
+                                "RTRRL (the paper profile: the paper's table)": FINETUNE_FLAGS,
+                                "PPO baseline (--algo ppo; γ, λ (GAE), learning rates, entropy, penalty: above)":
+                                    PPO_FLAGS})
     args = parser.parse_args(argv)
     args.stage = stage_of(args)
     args.params = params_from_args(parser, args, flags, TASKS[args.task],
@@ -84,4 +86,4 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    main()
+    run_command(main)

@@ -5,8 +5,8 @@
     python experiments/pretrain.py --task linetracking --demos data/linetracking/demos --cell lrcssm ...
 
 CarRacing demonstrations are episode files (rtrrl/data/carracing_demos.py); LineTracking demonstrations are
-MMDVS-LF session folders (rtrrl/data/mmdvs.py), so the real dataset can be used as it is. Defaults are the
-paper profile's (params.yaml in git; --params FILE starts from another, --set KEY=VALUE sets any key).
+MMDVS-LF session folders (rtrrl/data/mmdvs.py), so the real dataset can be used as it is. Defaults are
+params.yaml's, as for `dvc repro` (--params FILE starts from another, --set KEY=VALUE sets any key).
 """
 
 from __future__ import annotations
@@ -14,7 +14,14 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from experiments.common import RENDERER_FLAG, add_cores_flag, add_groups, command_parser, pin_unless_all_cores
+from experiments.common import (
+    RENDERER_FLAG,
+    add_cores_flag,
+    add_groups,
+    command_parser,
+    pin_unless_all_cores,
+    run_command,
+)
 from rtrrl.cells import CELLS
 from rtrrl.cli import Flag, params_from_args
 from rtrrl.data.checked_npz import DemoFormatError
@@ -68,7 +75,7 @@ def build_parser():
 
 
 def parse_args(argv=None):
-    """The arguments, with `params`: the paper profile (or --params) with the flags' keys set."""
+    """The arguments, with `params`: params.yaml (or --params) with the flags' keys set."""
     parser, flags = build_parser()
     args = parser.parse_args(argv)
     args.params = params_from_args(parser, args, flags, TASKS[args.task])
@@ -92,4 +99,4 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    main()
+    run_command(main)

@@ -20,21 +20,10 @@ from pathlib import Path
 from ruamel.yaml import YAML
 from ruamel.yaml.comments import CommentedMap, CommentedSeq
 
-from experiments.profiles import names, profile_file
-from rtrrl.config import ConfigError, Params, merge, params_to_dict, parse_params, read_yaml
+from experiments.profiles import combined, names
+from rtrrl.config import ConfigError, Params, params_to_dict
 
 PARAMS = Path(__file__).resolve().parents[1] / "params.yaml"
-
-
-def combined(profiles: list[str]) -> Params:
-    """The paper profile with each profile's overrides on top, in order; an error names the file at fault."""
-    data = params_to_dict(Params())
-    for profile in profiles:
-        path = profile_file(profile)
-        if path is not None:
-            data = merge(data, read_yaml(path))
-            parse_params(data, str(path))
-    return parse_params(data, "the paper profile")
 
 
 def _update(node, value):
@@ -86,8 +75,8 @@ def main(argv=None):
     except ConfigError as err:
         parser.exit(1, f"error: {err}\n")
     chosen = " + ".join(args.profiles)
-    header = (f"# Profile {chosen}: the paper profile ({'as it is' if args.profiles == ['paper'] else 'with overrides'}),"
-              " written by experiments/profile.py.\n"
+    how = "as it is" if args.profiles == ["paper"] else "with overrides"
+    header = (f"# Profile {chosen}: the paper profile ({how}), written by experiments/profile.py.\n"
               "# Change a value here or select another profile: python experiments/profile.py --help\n")
     template = args.out if args.out.exists() else PARAMS  # whose layout and comments the new file keeps
     old = template.read_text() if template.exists() else None

@@ -1,18 +1,19 @@
 """`dvc repro` with the (cell, seed) matrix side by side on N cores, by DVC's own queue and run cache.
 
     python experiments/repro.py --jobs 2        # what `dvc repro` does, with 2 matrix members at a time
-    python experiments/repro.py --dry           # the members it would queue, and nothing else
+    python experiments/repro.py --dry           # the members it would queue and how long they take, nothing else
 
 1. `dvc repro` of the stages that no matrix member owns (the demonstrations), in the workspace.
 2. One queued DVC experiment per (cell, seed) whose stages are not up to date: `dvc exp run --queue` with
    that member's stages as targets (pretrain@CELL-SEED, evaluate_pretrained@CELL-SEED, ... and the
    LineTracking ones). `dvc queue start --jobs N`, once N members are queued, runs them side by side, each
    in a temporary copy of the workspace (the tracked files, with their uncommitted changes; untracked files
-   are not copied), and every stage that finishes goes to DVC's run cache. Their MLflow runs go to the workspace's mlflow.db (DVC sets
-   DVC_ROOT to the workspace), under one parent run per stage.
+   are not copied), and every stage that finishes goes to DVC's run cache. Their MLflow runs go to the workspace's
+   mlflow.db (DVC sets DVC_ROOT to the workspace), under one parent run per stage.
 3. `dvc repro` in the workspace: each member's stages are restored from the run cache ("is cached -
    skipping run") and what needs all of them (the report) runs. `dvc repro` right after has nothing to do.
 
+Its first line says how long the stages to run take (experiments/estimate.py), with --jobs N and one at a time.
 A rerun after a change queues only the members whose stages changed; a killed run resumes: the stages that
 finished are in the run cache, so the member's experiment restores them and runs the rest. The queued
 experiments are removed once their outputs are in the workspace (`dvc exp show` stays clean). At the end it
@@ -108,8 +109,7 @@ def remove_experiments(names: list[str]):
 
 def stage_times() -> dict[str, list[float]]:
     """{stage: seconds of each finished MLflow child run} of the workspace's params.yaml."""
-    from stage import group_of
-
+    from experiments.stage import group_of
     from rtrrl.tracking import stage_seconds
 
     return stage_seconds(group_of(Path("params.yaml")))
@@ -126,6 +126,22 @@ def timing_table(seconds: dict[str, list[float]], wall: float | None, jobs: int)
     if wall is not None:
         lines.append(f"\nwall {wall / 60:.1f} min with --jobs {jobs} (this command, the DVC runs included)")
     return "\n".join(lines)
+
+
+def time_line(stages: set[str], members: int, jobs: int) -> str:
+    """How long the stages to run take (experiments/estimate.py), before they start."""
+    from experiments.estimate import duration, seconds, with_jobs
+    from experiments.profiles import profile_label
+    from rtrrl.config import ConfigError, load_params
+
+    try:
+        params = load_params(Path("params.yaml"))
+    except ConfigError as err:
+        sys.exit(f"error: {err}")
+    total = seconds(params, stages)
+    return (f"params.yaml (profile {profile_label(Path('params.yaml'), params)}): {len(stages)} stages to run, "
+            f"{duration(with_jobs(params, total, jobs, members))} with --jobs {jobs} "
+            f"({duration(total)} one stage at a time)")
 
 
 def main(argv=None):
@@ -145,6 +161,7 @@ def main(argv=None):
     shared, matrix = members(dvc("stage", "list", "--name-only").split())
     changed = changed_stages()
     inputs = [name for name in upstream_of_matrix(shared, matrix) if name in changed]
+    print(time_line(changed, sum(bool(changed & set(stages)) for stages in matrix.values()), args.jobs), flush=True)
     if args.dry:
         print(f"inputs to make first: {', '.join(inputs) or 'none'} (the members are judged after them)")
     elif inputs:  # before the members, or each member's experiment would make them again

@@ -24,7 +24,7 @@ import os
 import sys
 from pathlib import Path
 
-from experiments.common import add_cores_flag, pin_unless_all_cores
+from experiments.common import add_cores_flag, pin_unless_all_cores, run_command
 from rtrrl.config import ConfigError, flatten, load_params, params_to_dict
 from rtrrl.runtime import enable_compilation_cache
 from rtrrl.stages import EVALUATED, run_demos, run_evaluate, run_finetune, run_pretrain
@@ -48,11 +48,11 @@ def log_rows(run, rows: list[dict], keys, index: str, skip=(), timestamp: str | 
 
 def run_stage(stage: str, task: Task, cell: str | None, seed: int | None, model: str, p, group: str):
     flat = flatten(params_to_dict(p))
-    name = f"{cell}-seed{seed}" if cell else stage
+    name = f"{cell}-{seed}" if cell else task.name  # the run is STAGE/NAME: finetune/lru-0, demos/carracing
     tags = {"cell": cell, "seed": seed, "task": task.name}
     out = task.outputs
     if stage == "demos":
-        with child_run(f"{task.run_prefix}demos", group, "demos", flat, {"task": task.name}) as run:
+        with child_run(f"{task.run_prefix}demos", group, name, flat, {"task": task.name}) as run:
             rows = run_demos(p, task)["episodes"]
             log_rows(run, rows, task.demo_metrics, "episode")
     elif stage == "pretrain":
@@ -67,7 +67,8 @@ def run_stage(stage: str, task: Task, cell: str | None, seed: int | None, model:
                                    trajectories=out.run(f"eval_{model}", cell, seed, ".npz"))
             for i, row in enumerate(summary["episodes"]):
                 run.log_metrics({k: float(row[k]) for k in task.eval_metrics}, step=i)
-            run.log_metrics({k: float(v) for k, v in summary.items() if k.startswith(("median", "total", "interventions"))})
+            run.log_metrics({k: float(v) for k, v in summary.items()
+                             if k.startswith(("median", "total", "interventions"))})
             if log is not None:
                 run.log_artifact(log, "mcap")
     else:  # finetune, shift, shift_sun, ppo
@@ -108,4 +109,4 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    main()
+    run_command(main)

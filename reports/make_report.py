@@ -32,7 +32,7 @@ from rtrrl.autoencoder import pooled  # noqa: E402
 from rtrrl.checkpoint import load_model  # noqa: E402
 from rtrrl.config import ConfigError, load_params  # noqa: E402
 from rtrrl.logs.laps import segment_laps  # noqa: E402
-from rtrrl.logs.reader import read_run_log  # noqa: E402
+from rtrrl.logs.reader import RunLogError, read_run_log  # noqa: E402
 from rtrrl.paper import CARRACING_AFTER_FINETUNING, CARRACING_SHIFT  # noqa: E402
 from rtrrl.plots import band_plot, grouped_boxplot  # noqa: E402
 from rtrrl.recovery import recovered, shift_milestones  # noqa: E402
@@ -301,7 +301,10 @@ def mcap_lap_tables(t: Section, seed: int) -> dict[str, list]:
         for log in logs:
             with warnings.catch_warnings(record=True) as caught:
                 warnings.simplefilter("always")
-                laps += [(log.name, lap, [str(w.message) for w in caught]) for lap in segment_laps(read_run_log(log))]
+                try:
+                    laps += [(log.name, lap, [str(w.message) for w in caught]) for lap in segment_laps(read_run_log(log))]
+                except RunLogError as err:  # e.g. damaged before its first pose: no lap to show
+                    print(f"warning: {err}", file=sys.stderr)
         if laps:
             tables[cell] = laps
     return tables

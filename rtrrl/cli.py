@@ -1,6 +1,7 @@
 """Command-line flags made from the params dataclasses (rtrrl.config), so that every default is written once.
 
-A command starts from the paper profile (`Params()`, or the file of `--params`), applies its named flags
+A command starts from its params file (`--params FILE`; else the command's default file, the experiment commands'
+is the repository's params.yaml, what `dvc repro` reads; else the paper profile, `Params()`), applies its named flags
 (`Flag`: `--actor-lr` sets `finetune.actor_lr`; type, choices and default come from the dataclass field),
 then every `--set SECTION.KEY=VALUE` (any key of params.yaml, the value in YAML), and validates the result
 as it validates params.yaml: a bad value stops the command with one line naming the key and the flag.
@@ -38,10 +39,10 @@ def resolve(key: str, task: Task) -> str:
     return key if "." in key else task.keys[key]
 
 
-def field_of(dotted: str) -> tuple[type, object]:
-    """(type, default) of the params field `dotted`."""
+def field_of(dotted: str, base: Params | None = None) -> tuple[type, object]:
+    """(type, value in `base`, default: the paper profile) of the params field `dotted`."""
     *sections, name = dotted.split(".")
-    cls, default = Params, Params()
+    cls, default = Params, base or Params()
     for section in sections:
         cls, default = typing.get_type_hints(cls)[section], getattr(default, section)
     return typing.get_type_hints(cls)[name], getattr(default, name)
@@ -67,13 +68,15 @@ def _shown(default) -> str:
     return " ".join(map(str, default)) if isinstance(default, list) else str(default)
 
 
-def add_flags(parser: argparse.ArgumentParser | argparse._ArgumentGroup, flags: list[Flag]):
-    """Each flag with its field's type and choices; its help ends with the default (per task where it differs)."""
+def add_flags(parser: argparse.ArgumentParser | argparse._ArgumentGroup, flags: list[Flag], base: Params | None = None):
+    """Each flag with its field's type and choices; its help ends with the default, `base`'s value (the params the
+    command starts from; default: the paper profile), per task where it differs."""
     for flag in flags:
-        defaults = {task.name: field_of(resolve(flag.key, task)) for task in TASKS.values()}
+        defaults = {task.name: field_of(resolve(flag.key, task), base) for task in TASKS.values()}
         tp = next(iter(defaults.values()))[0]
         shown = {_shown(default) for _, default in defaults.values()}
-        default = shown.pop() if len(shown) == 1 else ", ".join(f"{name}: {_shown(d)}" for name, (_, d) in defaults.items())
+        default = shown.pop() if len(shown) == 1 else ", ".join(f"{name}: {_shown(d)}"
+                                                                for name, (_, d) in defaults.items())
         keys = sorted({resolve(flag.key, task) for task in TASKS.values()})
         help_text = f"{flag.help + '; ' if flag.help else ''}{' / '.join(keys)} (default: {default})"
         options = _argparse_options(tp)
@@ -87,11 +90,20 @@ def _dest(flag: Flag) -> str:
     return "flag_" + flag.name.lstrip("-").replace("-", "_")
 
 
-def add_params_arguments(parser: argparse.ArgumentParser):
-    """--params FILE (the starting point; default: the paper profile) and --set KEY=VALUE."""
+def add_params_arguments(parser: argparse.ArgumentParser, default: Path | None = None):
+    """--params FILE (the starting point; default: `default` where that file exists, else the paper profile) and
+    --set KEY=VALUE."""
+    shown = f"{default}, what dvc repro reads" if default is not None else "the paper profile, params.yaml as committed"
     parser.add_argument("--params", dest="params_file", type=Path, default=None,
-                        help="params file to start from (default: the paper profile, params.yaml's values in git)")
+                        help=f"params file to start from (default: {shown})")
+    parser.set_defaults(params_default=default)
     add_set_argument(parser)
+
+
+def default_params(default: Path | None) -> Params:
+    """The params a command starts from without --params: the file `default` where it exists, else the paper
+    profile; raises ConfigError for a bad file."""
+    return load_params(default) if default is not None and Path(default).exists() else Params()
 
 
 def add_set_argument(parser: argparse.ArgumentParser):
@@ -122,11 +134,14 @@ def _nested(dotted: str, value) -> dict:
 def params_from_args(parser: argparse.ArgumentParser, args, flags: list[Flag], task: Task,
                      keys: dict[str, str] | None = None, start: Params | None = None,
                      profile: Path | None = None) -> Params:
-    """The params of this command: the start (`--params`, else `start`, else the paper profile), `profile`'s
-    overrides on top, the given flags, then `--set`. `keys` re-targets flags for this run (e.g. `--laps` at the
-    shift stage's laps). Bad values exit with one line naming the flag and the key."""
+    """The params of this command: the start (`--params`, else `start`, else the parser's default file, else the
+    paper profile), `profile`'s overrides on top, the given flags, then `--set`. `keys` re-targets flags for this
+    run (e.g. `--laps` at the shift stage's laps). Bad values exit with one line naming the flag and the key."""
     try:
-        params = load_params(args.params_file) if args.params_file else (start or Params())
+        if args.params_file:
+            params = load_params(args.params_file)
+        else:
+            params = start or default_params(getattr(args, "params_default", None))
         if profile is not None:
             params = parse_params(merge(params_to_dict(params), read_yaml(profile)), str(profile))
         data = params_to_dict(params)

@@ -1,5 +1,12 @@
 """MLflow tracking: one parent run per stage (or sweep), one child run per seed.
 
+The experiment says it is a model-training one (tag `mlflow.experimentKind` = custom_model_development), so MLflow
+3's UI opens it on its runs table, not on its GenAI traces view. A child run's name says its stage
+(`finetune/lru-0`, `sweep:STUDY/trial-3`). A parent run is RUNNING while one of its children runs and ends when its
+last child ends (`refresh_parent`), with the children's summary: per metric, the median over its finished children of
+each one's last value, and the numbers of children finished and failed; of several children of one name (a rerun
+after a kill) only the latest counts.
+
 The tracking URI is `MLFLOW_TRACKING_URI` if set, else SQLite at the repository root (`mlflow.db`), with
 artifacts under `mlartifacts/` there (absolute paths, fixed when the experiment is created). The database
 and the experiment are created once, before any parallel writer (`ensure_experiment`). Metrics are
@@ -19,6 +26,9 @@ from contextlib import contextmanager
 from pathlib import Path
 
 EXPERIMENT = "rtrrl"
+#: MLflow 3's experiment kind (an experiment tag its UI reads): a model-training experiment opens on its runs
+#: (without it, an experiment with no traces opens on the GenAI "send your first trace" page).
+EXPERIMENT_KIND = {"mlflow.experimentKind": "custom_model_development"}
 
 
 def repo_root() -> Path:
@@ -63,11 +73,14 @@ def ensure_experiment(name: str = EXPERIMENT) -> str:
     client = _client()
     found = client.get_experiment_by_name(name)
     if found is not None:
+        for key, value in EXPERIMENT_KIND.items():  # an experiment made before the tag was set
+            if found.tags.get(key) != value:
+                client.set_experiment_tag(found.experiment_id, key, value)
         return found.experiment_id
     artifacts = (repo_root() / "mlartifacts").resolve()
     artifacts.mkdir(parents=True, exist_ok=True)
     try:
-        return client.create_experiment(name, artifact_location=artifacts.as_uri())
+        return client.create_experiment(name, artifact_location=artifacts.as_uri(), tags=EXPERIMENT_KIND)
     except Exception:  # another process created it first
         return client.get_experiment_by_name(name).experiment_id
 
@@ -154,22 +167,70 @@ def parent_run(stage: str, group: str) -> str:
             return existing
         run = client.create_run(experiment, run_name=stage, tags={"rtrrl.stage": stage, "rtrrl.group": group,
                                                                   "rtrrl.parent": "true", **source_tags()})
-        client.set_terminated(run.info.run_id)
         chosen = oldest()
     if chosen != run.info.run_id:
         client.delete_run(run.info.run_id)
     return chosen
 
 
+def refresh_parent(parent: str, client=None) -> None:
+    """The parent run `parent` after a change of its children (see the module docstring): RUNNING while one runs,
+    else FINISHED (FAILED when none finished) and ended when the last one ended, with their summary metrics."""
+    from mlflow.entities import Metric
+
+    client = client or _client()
+    experiment = client.get_run(parent).info.experiment_id
+    with _store_lock():
+        found = client.search_runs([experiment], filter_string=f"tags.`mlflow.parentRunId` = '{parent}'",
+                                   max_results=50_000)
+        latest = {}
+        for run in sorted(found, key=lambda r: (r.info.start_time, r.info.run_id)):
+            latest[run.info.run_name] = run  # a rerun after a kill replaces the killed run
+        runs = list(latest.values())
+        finished = [r for r in runs if r.info.status == "FINISHED"]
+        now = int(time.time() * 1000)
+        summary = {"children_finished": len(finished), "children_failed": sum(r.info.status == "FAILED" for r in runs)}
+        for key in sorted({k for r in finished for k in r.data.metrics} - set(summary)):
+            values = sorted(r.data.metrics[key] for r in finished if key in r.data.metrics)
+            mid = len(values) // 2
+            summary[key] = values[mid] if len(values) % 2 else (values[mid - 1] + values[mid]) / 2.0
+        metrics = [Metric(k, float(v), now, 0) for k, v in summary.items()]
+        for i in range(0, len(metrics), 1000):
+            client.log_batch(parent, metrics=metrics[i : i + 1000])
+        if any(r.info.status == "RUNNING" for r in runs) or not runs:
+            client.update_run(parent, status="RUNNING")
+        else:
+            client.set_terminated(parent, "FINISHED" if finished else "FAILED",
+                                  end_time=max(r.info.end_time or now for r in runs))
+
+
+def fail_children(stage: str, group: str, **tags) -> int:
+    """Mark FAILED the RUNNING child runs of the stage's parent whose tags are `tags` (runs of a process that was
+    killed: a sweep trial's worker); returns how many."""
+    client = _client()
+    parent = parent_run(stage, group)
+    match = "".join(f" and tags.`{k}` = '{v}'" for k, v in tags.items())
+    query = f"tags.`mlflow.parentRunId` = '{parent}' and attributes.status = 'RUNNING'{match}"
+    runs = client.search_runs([ensure_experiment()], filter_string=query, max_results=1000)
+    for run in runs:
+        client.set_terminated(run.info.run_id, "FAILED")
+    if runs:
+        refresh_parent(parent, client)
+    return len(runs)
+
+
 @contextmanager
 def child_run(stage: str, group: str, name: str, params: dict | None = None, tags: dict | None = None):
-    """A child run under the stage's parent; FAILED if the body raises, FINISHED otherwise."""
+    """A child run `STAGE/NAME` under the stage's parent; FAILED if the body raises (an interrupt too), FINISHED
+    otherwise; the parent follows (`refresh_parent`)."""
     client = _client()
     parent = parent_run(stage, group)
     experiment = ensure_experiment()
     all_tags = {"mlflow.parentRunId": parent, "rtrrl.stage": stage, "rtrrl.group": group, **source_tags(),
                 **(tags or {})}
-    created = client.create_run(experiment, run_name=name, tags={k: _stringify(v) for k, v in all_tags.items()})
+    created = client.create_run(experiment, run_name=f"{stage}/{name}",
+                                tags={k: _stringify(v) for k, v in all_tags.items()})
+    client.update_run(parent, status="RUNNING")
     run = Run(client, created.info.run_id)
     if params:
         run.log_params(params)
@@ -180,6 +241,7 @@ def child_run(stage: str, group: str, name: str, params: dict | None = None, tag
     finally:
         run.flush()
         client.set_terminated(run.run_id, status)
+        refresh_parent(parent, client)
 
 
 def stage_seconds(group: str) -> dict[str, list[float]]:

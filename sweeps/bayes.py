@@ -1,20 +1,23 @@
 """Bayesian (TPE) sweep over the paper's table of RTRRL hyperparameters.
 
-    python sweeps/bayes.py --trials 100                         # paper profile, journal under sweeps/results/
+    python sweeps/bayes.py --trials 100                  # on params.yaml's profile, journal under sweeps/results/
     python sweeps/bayes.py --trials 3 --profile smoke --workers 2
-    python sweeps/bayes.py --trials 100 --profile capped_shaped --anchor --set env.track_per_seed=true --seeds-per-trial 3
+    python sweeps/bayes.py --trials 100 --profile capped_shaped --anchor --set env.track_per_seed=true \
+        --seeds-per-trial 3
     python sweeps/bayes.py --trials 100 --storage postgresql+psycopg2://user@host/rtrrl --study-name bayes-lru
 
 Search space (paper, Bayesian table): actor lr log-uniform [1e-7, 1e-4], critic lr log-uniform [1e-5, 1e-2],
 parameter-change penalty {0, 1e-2, 1e-5}, actor warmup {0, 1000, 3000} steps, and the actor-lr decay
 schedule {constant, linear, cosine, exponential}; with --anchor also ours, the behaviour anchor β_π
-{0, 0.3, 1, 3, 10} (`finetune.anchor`, not in the paper). The objective is sweeps/objective.py's (--objective). A trial is pruned when the returns of the laps in which its
+{0, 0.3, 1, 3, 10} (`finetune.anchor`, not in the paper). The objective is sweeps/objective.py's (--objective).
+A trial is pruned when the returns of the laps in which its
 actor learns are worse than the best trial's same laps (same seed, same lap, same action noise) with a
 one-sided Wilcoxon signed-rank p < 0.1 (`PRUNER`). The median rule pruned on noise here: the laps of trials at
 small actor rates differ by a few points, so half of them fell below the median and were stopped after
-three laps (2026-12-15, docs/notebook.md: 11 of 14 trials, at lap means of 674–681, the clone's own level). Needs pretrained
-checkpoints: without them it stops before any worker starts, naming the files and the `dvc repro` command
-that makes them.
+three laps (2026-12-15, docs/notebook.md: 11 of 14 trials, at lap means of 674–681, the clone's own level).
+The first line says the study, the profile and the steps per lap (sweeps/driver.py, `describe_line`). Needs
+pretrained checkpoints: without them it stops before any worker starts, naming the files, the `dvc repro`
+command that makes them and how long that takes.
 """
 
 from __future__ import annotations
@@ -80,12 +83,13 @@ def main(argv=None):
     parser.add_argument("--anchor", action="store_true", help="also search the behaviour anchor β_π (ours)")
     args = parser.parse_args(argv)
     params = driver.load(args)  # validate before starting anything
+    args.study_name = args.study_name or driver.default_study_name("bayes", args, params)
+    print(driver.describe_line(args, params), flush=True)
     driver.check_checkpoints(args, params)
-    args.study_name = args.study_name or f"bayes-{args.cell}-{args.profile or 'params'}"
     study = open_study(args)
     driver.check_clones(study, driver.clone_digests(args, params))
     driver.describe(study, "bayes", args, space_of(args))
-    driver.fail_dead_workers(study)  # a study whose sweep was killed
+    driver.fail_dead_workers(study, args)  # a study whose sweep was killed
     print(f"study {args.study_name}: {driver.finished_trials(study)} trials finished, {remaining(args, study)} to "
           f"run with {args.workers} worker(s), {len(driver.trial_seeds(args, params))} seed(s) per trial")
     driver.run_workers(worker, args, open_study, functools.partial(remaining, args))
@@ -93,4 +97,4 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    main()
+    driver.run_sweep(main)

@@ -10,7 +10,15 @@ one never takes the driver with it. Each trial records its worker (host, pid nam
 number); the driver fails the RUNNING trials whose worker on this host is gone, after a round of workers in
 which one was killed (then a new round runs the rest) and whenever a sweep starts, so rerunning the sweep
 command recovers a study whose whole sweep was killed. The journal has no heartbeat; on an RDB, Optuna's
-heartbeat also fails the trials of workers lost on other machines (no beat for `GRACE_PERIOD` seconds).
+heartbeat also fails the trials of workers lost on other machines (no beat for `GRACE_PERIOD` seconds). The MLflow
+run of a trial whose worker was killed is failed with it.
+
+A sweep says first what it runs on (`describe_line`): the study, the profile that params.yaml holds (and
+--profile's on top), the steps per lap and the laps per trial; the default study name says the profile and the steps
+per lap too (bayes-lru-smoke-40steps), so that studies on other settings never mix. SIGINT (Ctrl-C, or `kill -INT`
+of the sweep) stops it cleanly: the workers are interrupted (then killed after `STOP_GRACE_S`), their running trials
+and MLflow runs are failed and the trials queued again, and the sweep ends with one line and exit code 130;
+rerunning the same command goes on.
 """
 
 from __future__ import annotations
@@ -18,8 +26,11 @@ from __future__ import annotations
 import argparse
 import copy
 import hashlib
+import logging
 import multiprocessing as mp
 import os
+import re
+import signal
 import socket
 import sys
 import warnings
@@ -45,6 +56,9 @@ WORKER = "worker"  # user attribute of a trial: `worker_record` of the process r
 MAX_RETRY = 2
 HEARTBEAT_INTERVAL, GRACE_PERIOD = 60, 180
 RETRY = optuna.storages.RetryHeartbeatStaleTrialCallback(max_retry=MAX_RETRY)
+INTERRUPTED = "interrupted"  # user attribute of a trial that a SIGINT stopped
+INTERRUPTED_EXIT = 130  # the exit code of an interrupted worker, and of the sweep (128 + SIGINT)
+STOP_GRACE_S = 30  # after a SIGINT, a worker that has not ended by then is killed
 
 
 def parser(description: str) -> argparse.ArgumentParser:
@@ -69,8 +83,8 @@ def parser(description: str) -> argparse.ArgumentParser:
                    help="pretrained models, as the pipeline's pretrain stage writes them")
     p.add_argument("--best-out", type=Path, default=None, help="YAML of the best parameters (a profile)")
     p.add_argument("--publish-dir", type=Path, default=None,
-                   help="where the study's committed files go (sweeps/publish.py); default experiments/studies/archive/, "
-                        "in the study's folder DATE_STUDY")
+                   help="where the study's committed files go (sweeps/publish.py); default "
+                        "experiments/studies/archive/, in the study's folder DATE_STUDY")
     return p
 
 
@@ -103,8 +117,35 @@ def make_checkpoints_command(cell: str, seeds: list[int], profile: str | None, s
     return repro if same_pretraining else f"python experiments/profile.py {profile} && {repro}"
 
 
+def profile_of(args, params) -> str:
+    """What the sweep runs on: the profile params.yaml (--params) holds, with --profile's on top ("paper",
+    "smoke", "paper+capped_shaped", "smoke, edited")."""
+    from experiments.profiles import profile_label
+    from rtrrl.config import ConfigError, load_params
+
+    try:
+        base = profile_label(args.params, load_params(args.params))
+    except ConfigError:
+        base = Path(args.params).name
+    return base + (f"+{Path(args.profile).stem}" if args.profile else "") + (" with --set" if args.overrides else "")
+
+
+def default_study_name(kind: str, args, params) -> str:
+    """KIND-CELL-PROFILE-NSTEPS, e.g. bayes-lru-smoke-40steps: a study on other settings has another name."""
+    profile = re.sub(r"[^A-Za-z0-9_.+-]+", "-", profile_of(args, params)).strip("-")
+    return f"{kind}-{args.cell}-{profile}-{params.env.lap_steps}steps"
+
+
+def describe_line(args, params) -> str:
+    """A sweep's first line: the study and what its trials run."""
+    return (f"study {args.study_name}: profile {profile_of(args, params)} ({args.params}"
+            f"{', --profile ' + args.profile if args.profile else ''}), {params.env.lap_steps} steps per lap, "
+            f"{params.finetune.laps} laps per trial and seed, cell {args.cell}, seeds {trial_seeds(args, params)}")
+
+
 def check_checkpoints(args, params):
     """Stop before any worker starts if a checkpoint that the trials fine-tune is missing."""
+    from experiments.estimate import duration, seconds
     from rtrrl.config import load_params
     from sweeps.objective import checkpoint_path
 
@@ -115,8 +156,9 @@ def check_checkpoints(args, params):
     same = all(getattr(base, name) == getattr(params, name) for name in PRETRAINING)
     files = ", ".join(str(checkpoint_path(args.checkpoints, args.cell, s)) for s in seeds)
     note = "" if args.checkpoints.resolve() == CHECKPOINTS else f" (it writes {CHECKPOINTS}/)"
+    took = duration(seconds(params, ["check_params", "demos", *(f"pretrain@{args.cell}-{s}" for s in seeds)]))
     sys.exit(f"error: checkpoint(s) missing: {files}; make them with: "
-             f"{make_checkpoints_command(args.cell, seeds, args.profile, same)}{note}")
+             f"{make_checkpoints_command(args.cell, seeds, args.profile, same)}{note}, {took} on one core")
 
 
 def clone_digests(args, params) -> dict[str, str]:
@@ -138,7 +180,8 @@ def check_clones(study, digests: dict[str, str]):
         return
     other = sorted(name for name in stored.keys() | digests.keys() if stored.get(name) != digests.get(name))
     if other:
-        detail = "; ".join(f"{name} weights {stored.get(name)} in the study, {digests.get(name)} here" for name in other)
+        detail = "; ".join(f"{name} weights {stored.get(name)} in the study, {digests.get(name)} here"
+                           for name in other)
         sys.exit(f"error: study {study.study_name} fine-tunes other clones: {detail}. Resume it with the checkpoints "
                  f"it started with, or start a new study (--study-name) on these")
 
@@ -160,43 +203,116 @@ def split(total: int, workers: int) -> list[int]:
     return [base + (i < extra) for i in range(workers)]
 
 
+class _NoInterruptTraceback(logging.Filter):
+    """Optuna logs a trial that a SIGINT stopped with the whole traceback and a second line ("Trial N failed with
+    value None."): the sweep says it in one line instead."""
+
+    def __init__(self):
+        super().__init__()
+        self.trials: set[str] = set()
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        words = record.getMessage().split()
+        if record.exc_info and isinstance(record.exc_info[1], KeyboardInterrupt):
+            self.trials.update(words[1:2])
+            return False
+        return not (words[:1] == ["Trial"] and words[1:2] and words[1] in self.trials and "failed with value" in
+                    record.getMessage())
+
+
+def _worker_main(worker, args, index: int, n_trials: int):
+    """A worker process: `worker(args, index, n_trials)`; a SIGINT ends it with `INTERRUPTED_EXIT`, without a
+    traceback (its trial is failed by Optuna and marked `INTERRUPTED` by `optimize`)."""
+    logging.getLogger("optuna.study._optimize").addFilter(_NoInterruptTraceback())
+    try:
+        worker(args, index, n_trials)
+    except KeyboardInterrupt:
+        sys.exit(INTERRUPTED_EXIT)
+
+
+def stop(procs):
+    """After a SIGINT: interrupt the workers that still run (a terminal sent theirs already; `kill -INT` of the
+    sweep did not), wait `STOP_GRACE_S` for them to fail their trials, then kill what is left."""
+    import time
+
+    for proc in procs:
+        if proc.is_alive():
+            os.kill(proc.pid, signal.SIGINT)
+    deadline = time.monotonic() + STOP_GRACE_S
+    for proc in procs:
+        proc.join(max(deadline - time.monotonic(), 0.0))
+    for proc in procs:
+        if proc.is_alive():
+            proc.kill()
+            proc.join()
+
+
 def run_round(worker, args, remaining: int) -> list[int]:
     """Run `worker(args, index, n_trials)` in `args.workers` spawned processes (one process even for one
-    share, so that a killed worker leaves the driver alive); their exit codes (negative: killed by that signal)."""
+    share, so that a killed worker leaves the driver alive); their exit codes (negative: killed by that signal).
+    A SIGINT stops the workers (`stop`) and is raised again."""
     shares = [n for n in split(remaining, max(args.workers, 1)) if n > 0]
     ctx = mp.get_context("spawn")
-    procs = [ctx.Process(target=worker, args=(args, i, n)) for i, n in enumerate(shares)]
-    for proc in procs:
-        proc.start()
-    for proc in procs:
-        proc.join()
+    procs = [ctx.Process(target=_worker_main, args=(worker, args, i, n)) for i, n in enumerate(shares)]
+    try:
+        for proc in procs:
+            proc.start()
+        for proc in procs:
+            proc.join()
+    except KeyboardInterrupt:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C must not cut the clean-up short
+        stop(procs)
+        raise
     return [proc.exitcode for proc in procs]
 
 
 def run_workers(worker, args, open_study, remaining):
     """Rounds of workers until `remaining(study)` is 0 or a round ends without a killed worker; after a kill,
-    the dead workers' trials are failed and queued again. A worker that exits with an error stops the sweep."""
-    from rtrrl.tracking import ensure_experiment, parent_run
+    the dead workers' trials are failed and queued again. A worker that exits with an error stops the sweep; a
+    SIGINT too, after its trials were failed and queued again (`interrupted`)."""
+    from rtrrl.tracking import ensure_experiment, parent_run, refresh_parent
 
     ensure_experiment()  # the database and the experiment exist before parallel writers start
-    parent_run(f"sweep:{args.study_name}", group_of(args.study_name))
-    while (left := remaining(open_study(args))) > 0:
-        codes = run_round(worker, args, left)
-        if any(code > 0 for code in codes):
-            sys.exit(f"error: {sum(code != 0 for code in codes)} worker(s) exited with {codes}")
-        if all(code == 0 for code in codes):
-            return
-        print(f"{sum(code < 0 for code in codes)} worker(s) killed (exit codes {codes}): a new round runs the rest",
-              flush=True)
-        fail_dead_workers(open_study(args))
+    parent = parent_run(f"sweep:{args.study_name}", group_of(args.study_name))
+    try:
+        while (left := remaining(open_study(args))) > 0:
+            codes = run_round(worker, args, left)
+            if any(code == INTERRUPTED_EXIT for code in codes):  # a SIGINT that reached the workers only
+                raise KeyboardInterrupt
+            if any(code > 0 for code in codes):
+                sys.exit(f"error: {sum(code != 0 for code in codes)} worker(s) exited with {codes}")
+            if all(code == 0 for code in codes):
+                return
+            print(f"{sum(code < 0 for code in codes)} worker(s) killed (exit codes {codes}): a new round runs the "
+                  "rest", flush=True)
+            fail_dead_workers(open_study(args), args)
+    except KeyboardInterrupt:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        interrupted(open_study(args), args)
+    finally:
+        refresh_parent(parent)
+
+
+def interrupted(study, args):
+    """The end of an interrupted sweep: its stopped trials failed and queued again; one line; exit code 130."""
+    failed = fail_dead_workers(study, args, quiet=True)
+    which = f"trial(s) {', '.join(map(str, failed))} failed and queued again" if failed else "no trial was running"
+    print(f"[{study.study_name}] interrupted: {which}; {finished_trials(study)} trials finished. Run the same command "
+          "to go on.", flush=True)
+    sys.exit(INTERRUPTED_EXIT)
 
 
 def optimize(study, objective, n_trials: int, catch=()):
-    """`study.optimize`, each trial first recording its worker (`worker_record`)."""
+    """`study.optimize`, each trial first recording its worker (`worker_record`); a trial that a SIGINT stops is
+    marked `INTERRUPTED` (Optuna fails it) and the interrupt goes on up."""
 
     def recorded(trial):
         trial.set_user_attr(WORKER, worker_record(trial.number))
-        return objective(trial)
+        try:
+            return objective(trial)
+        except KeyboardInterrupt:
+            trial.set_user_attr(INTERRUPTED, True)
+            raise
 
     study.optimize(recorded, n_trials=n_trials, catch=catch, callbacks=[print_trial])
 
@@ -223,22 +339,37 @@ def worker_alive(record: dict | None, trial_number: int) -> bool:
     return True
 
 
-def fail_dead_workers(study):
-    """Fail the RUNNING trials whose worker is gone and queue each again (RETRY)."""
-    for trial in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
+def fail_dead_workers(study, args=None, quiet: bool = False) -> list[int]:
+    """Fail the RUNNING trials whose worker is gone, and the MLflow runs of those trials (`args`: the sweep's), and
+    queue each again (RETRY); so also the trials that a SIGINT stopped (failed by Optuna, `INTERRUPTED`). Returns
+    their numbers."""
+    trials = study.get_trials(deepcopy=False)
+    replaced = {n for trial in trials for n in RETRY.retry_history(trial)}
+    done = []
+    for trial in trials:
         record = trial.user_attrs.get(WORKER)
-        if worker_alive(record, trial.number):
-            continue
-        try:
-            study.tell(trial.number, state=TrialState.FAIL)
-        except (ValueError, UpdateFinishedTrialError):  # finished meanwhile, e.g. by Optuna's heartbeat
-            continue
+        stopped = trial.state == TrialState.FAIL and trial.user_attrs.get(INTERRUPTED) and trial.number not in replaced
+        if not stopped:
+            if trial.state != TrialState.RUNNING or worker_alive(record, trial.number):
+                continue
+            try:
+                study.tell(trial.number, state=TrialState.FAIL)
+            except (ValueError, UpdateFinishedTrialError):  # finished meanwhile, e.g. by Optuna's heartbeat
+                continue
         retries = len(RETRY.retry_history(trial))
         RETRY(study, copy.deepcopy(trial))  # it appends to a shallow copy of the history: keep the cached trial's
         again = (f"queued again (retry {retries + 1} of {MAX_RETRY})" if retries < MAX_RETRY
                  else f"{MAX_RETRY} retries: not again")
-        print(f"[{study.study_name}] trial {trial.number}: FAIL, its worker (pid {record['pid']} on "
-              f"{record['host']}) is gone; {again}", flush=True)
+        if args is not None:
+            from rtrrl.tracking import fail_children
+
+            fail_children(f"sweep:{study.study_name}", group_of(study.study_name), trial=str(trial.number))
+        done.append(trial.number)
+        if quiet:
+            continue
+        why = "interrupted" if stopped else f"its worker (pid {record['pid']} on {record['host']}) is gone"
+        print(f"[{study.study_name}] trial {trial.number}: FAIL, {why}; {again}", flush=True)
+    return done
 
 
 def finished_trials(study) -> int:
@@ -264,7 +395,8 @@ def describe(study, kind: str, args, space: dict):
     resumed study keeps its objective: one with finished trials and none recorded used "median"."""
     stored = study.user_attrs.get("objective", "median" if finished_trials(study) else args.objective)
     if stored != args.objective:
-        sys.exit(f"error: study {study.study_name} maximises the {stored!r} objective; resume it with --objective {stored}")
+        sys.exit(f"error: study {study.study_name} maximises the {stored!r} objective; resume it with "
+                 f"--objective {stored}")
     draws = study.user_attrs.get("draws", 1 if finished_trials(study) else args.draws)
     if draws != args.draws:
         sys.exit(f"error: study {study.study_name} judges each trial on {draws} noise draw(s) per seed; resume it with "
@@ -288,6 +420,23 @@ def write_best(study, path: Path | None) -> Path | None:
     path.write_text(header + yaml.safe_dump({"finetune": dict(best.params)}, sort_keys=True))
     print(f"best: trial {best.number}, value {best.value:.3f}, params {best.params} -> {path}")
     return path
+
+
+def run_sweep(main):
+    """A sweep command's `main()`: Optuna says nothing at INFO level (the sweep prints its own lines; Optuna's
+    "A new study created" and "Using an existing study" contradicted each other), a bad input (a checkpoint,
+    params) is one `error:` line with exit code 1, and a SIGINT that reaches it outside the workers' rounds ends
+    it with one line and exit code 130."""
+    from experiments.common import ONE_LINE_ERRORS
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    try:
+        main()
+    except ONE_LINE_ERRORS as err:
+        sys.exit(f"error: {err}")
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        sys.exit(INTERRUPTED_EXIT)
 
 
 def worker_setup(index: int):

@@ -6,8 +6,9 @@
 
 Grid (paper): actor lr {1e-3, 1e-4, 1e-5, 1e-6}, critic lr {1e-3, 1e-4, 1e-5}, entropy {0, 1e-3, 1e-4},
 penalty {0, 1e-2, 1e-4, 1e-5}, actor warmup {0, 1000, 3000, 10000}. Every point is one trial, measured to
-the end (no pruning); a point whose trial failed is queued again when the study is resumed. Needs pretrained checkpoints: without them it stops
-before any worker starts, naming the files and the `dvc repro` command that makes them.
+the end (no pruning); a point whose trial failed is queued again when the study is resumed. The first line says
+the study, the profile and the steps per lap. Needs pretrained checkpoints: without them it stops before any worker
+starts, naming the files, the `dvc repro` command that makes them and how long that takes.
 """
 
 from __future__ import annotations
@@ -43,7 +44,7 @@ def grid_with(baseline: dict) -> dict:
 def points(grid: dict, baseline: dict, full: bool) -> list[dict]:
     """The grid's points: the full product, or the baseline with one factor changed at a time."""
     if full:
-        return [dict(zip(grid, values)) for values in itertools.product(*grid.values())]
+        return [dict(zip(grid, values, strict=True)) for values in itertools.product(*grid.values())]
     out = [dict(baseline)]
     for name, values in grid.items():
         out += [{**baseline, name: v} for v in values if v != baseline[name]]
@@ -114,14 +115,16 @@ def main(argv=None):
     parser.add_argument("--full", action="store_true", help="the full product instead of one factor at a time")
     args = parser.parse_args(argv)
     params = driver.load(args)
+    args.study_name = args.study_name or driver.default_study_name(f"grid-{'full' if args.full else 'ofat'}", args,
+                                                                   params)
+    print(driver.describe_line(args, params), flush=True)
     driver.check_checkpoints(args, params)
-    args.study_name = args.study_name or f"grid-{'full' if args.full else 'ofat'}-{args.cell}-{args.profile or 'params'}"
     study = open_study(args)
     baseline = baseline_of(params)
     driver.check_clones(study, driver.clone_digests(args, params))
     driver.describe(study, "grid", args, {name: {"choices": values} for name, values in grid_with(baseline).items()}
                     | {"baseline": baseline, "full": args.full})
-    driver.fail_dead_workers(study)  # a study whose sweep was killed: its points are queued again
+    driver.fail_dead_workers(study, args)  # a study whose sweep was killed: its points are queued again
     done = enqueue_todo(study, points(grid_with(baseline), baseline, args.full))
     print(f"study {args.study_name}: {done} points done, {waiting(study)} queued, {args.workers} worker(s)")
     driver.run_workers(worker, args, open_study, waiting)
@@ -129,4 +132,4 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    main()
+    driver.run_sweep(main)

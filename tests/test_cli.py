@@ -8,15 +8,15 @@ from pathlib import Path
 
 import pytest
 
+from experiments import demos as demos_command
+from experiments import evaluate as evaluate_command
+from experiments import finetune as finetune_command
+from experiments import pretrain as pretrain_command
 from rtrrl.agent import AgentConfig
 from rtrrl.config import Params, load_params
 from rtrrl.train.ppo import PPOConfig
 
 ROOT = Path(__file__).resolve().parents[1]
-from experiments import demos as demos_command
-from experiments import evaluate as evaluate_command
-from experiments import finetune as finetune_command
-from experiments import pretrain as pretrain_command
 
 REQUIRED = {
     demos_command: ["--out", "x"],
@@ -94,3 +94,20 @@ def test_every_command_has_help():
         result = subprocess.run([sys.executable, script, "--help"], cwd=ROOT, capture_output=True, text=True,
                                 timeout=300)
         assert result.returncode == 0 and "usage:" in result.stdout, script
+
+
+def test_the_commands_start_from_params_yaml_as_dvc_does_and_from_another_file_with_params(tmp_path, monkeypatch):
+    from experiments import common, profile
+
+    smoke, paper = tmp_path / "params.yaml", tmp_path / "paper.yaml"
+    profile.main(["smoke", "--out", str(smoke)])
+    profile.main(["paper", "--out", str(paper)])
+    monkeypatch.setattr(common, "PARAMS_YAML", smoke)  # the repository's params.yaml after `profile.py smoke`
+    args = finetune_command.parse_args(REQUIRED[finetune_command])
+    assert args.params == load_params(smoke) and args.params.finetune.laps == 2
+    assert finetune_command.parse_args(REQUIRED[finetune_command] + ["--params", str(paper)]).params == Params()
+    help_text = subprocess.run([sys.executable, "-c", "from experiments import finetune; finetune.parse_args(['-h'])"],
+                               cwd=ROOT, capture_output=True, text=True).stdout
+    assert "params.yaml, what dvc repro reads" in help_text
+    monkeypatch.setattr(common, "PARAMS_YAML", tmp_path / "missing.yaml")  # none: the paper profile
+    assert finetune_command.parse_args(REQUIRED[finetune_command]).params == Params()

@@ -2,6 +2,7 @@
 Bags from other writers (a real car's types, rosbag2 folders): tests/test_foreign_bags.py."""
 
 import json
+import warnings
 
 import pytest
 from mcap.reader import make_reader
@@ -44,7 +45,7 @@ def test_laps_from_the_log_match_the_simulators_own_laps(simulated_run):
     laps = segment_laps(log)
     complete = [lap for lap in laps if lap.complete]
     assert len(complete) == len(sim_laps)
-    for got, want in zip(complete, sim_laps):
+    for got, want in zip(complete, sim_laps, strict=True):
         assert got.reward == pytest.approx(want["return"], rel=1e-5)  # rewards are logged as float32
         assert got.interventions == want["interventions"]
         assert 0.0 < got.mean_distance < got.max_distance <= 0.15 + 0.02
@@ -89,7 +90,7 @@ def test_a_log_truncated_at_half_still_yields_the_laps_before_the_cut(simulated_
         log = read_run_log(cut)
     laps = [lap for lap in segment_laps(log) if lap.complete]
     assert 1 <= len(laps) < len(full)
-    for got, want in zip(laps, full):
+    for got, want in zip(laps, full, strict=False):
         assert got == want
 
 
@@ -123,3 +124,66 @@ def test_a_run_closed_before_its_first_step_has_no_laps_and_no_error(tmp_path):
     assert log.damage is None and log.channels == {} and log.metadata["rtrrl_run"]["cell"] == "lrcssm"
     with pytest.warns(UserWarning, match="empty.mcap: no poses on /pose; no laps"):
         assert segment_laps(log) == []
+
+
+def laps_command(path, *args) -> tuple[int, str, str]:
+    """`python -m rtrrl.logs.laps PATH ARGS` in this process: (exit code, stdout, stderr); anything but a
+    normal end or an `error:` exit fails the test (a traceback)."""
+    import contextlib
+    import io
+
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err), warnings.catch_warnings():
+        warnings.simplefilter("error")  # a warning printed in Python's format would be a second line
+        try:
+            main([str(path), *args])
+            code = 0
+        except SystemExit as exit:
+            assert isinstance(exit.code, str) and exit.code.startswith("error: ") and "\n" not in exit.code, exit.code
+            code, message = 1, exit.code
+            err.write(message + "\n")
+    return code, out.getvalue(), err.getvalue()
+
+
+def test_a_log_cut_before_its_first_pose_is_one_error_naming_the_damage_not_the_metadata(simulated_run, tmp_path):
+    path, _ = simulated_run
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(path.read_bytes()[:300])  # the header and part of the metadata
+    for extra in ([], ["--start-finish", "0", "-1", "0", "1"]):
+        code, out, err = laps_command(cut, *extra)
+        assert code == 1 and out == "" and len(err.splitlines()) == 1, err
+        assert "cut.mcap: damaged at byte" in err and "no laps readable" in err and "metadata" not in err
+
+
+def test_a_log_cut_after_an_intact_lap_yields_that_lap_with_one_warning_line(simulated_run, tmp_path):
+    path, _ = simulated_run
+    (first, *_), data = [lap for lap in segment_laps(read_run_log(path)) if lap.complete], path.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: int(len(data) * 0.45)])  # into lap 2 of 3
+    code, out, err = laps_command(cut, "--json")
+    rows = json.loads(out)
+    assert code == 0 and rows[0]["complete"] and rows[0]["reward"] == pytest.approx(first.reward)
+    assert err.splitlines() == [next(line for line in err.splitlines() if line.startswith("warning: "))]
+    assert "cut.mcap: damaged at byte" in err
+
+
+def test_random_cuts_and_byte_flips_of_a_real_log_never_give_a_traceback(simulated_run, tmp_path):
+    """Whatever the damage: a table with one warning line, or one `error:` line and exit code 1."""
+    import numpy as np
+
+    path, _ = simulated_run
+    data, rng = path.read_bytes(), np.random.default_rng(34)
+    bad, outcomes = tmp_path / "fuzzed.mcap", []
+    for i in range(36):
+        if i % 2 == 0:  # a cut, more of them early in the file, where the header, metadata and first chunks are
+            mutated = data[: int(len(data) * rng.random() ** 3)]
+        else:
+            mutated = bytearray(data)
+            for offset in rng.integers(0, len(data), size=rng.integers(1, 4)):
+                mutated[offset] ^= 1 << int(rng.integers(0, 8))
+            mutated = bytes(mutated)
+        bad.write_bytes(mutated)
+        code, out, err = laps_command(bad)
+        assert len(err.splitlines()) <= 1, err
+        outcomes.append(code)
+    assert 0 in outcomes and 1 in outcomes

@@ -5,8 +5,10 @@ each point once, missing checkpoints that stop a sweep before any worker starts,
 only on the clones it started with."""
 
 import argparse
+import contextlib
 import json
 import os
+import re
 import shutil
 import signal
 import socket
@@ -226,10 +228,30 @@ def test_missing_checkpoints_stop_the_sweep_before_any_worker_starts(tmp_path):
            "--checkpoints", str(folder), "--storage", str(journal)]
     result = subprocess.run(cmd, env=sweep_env(tmp_path), capture_output=True, text=True, timeout=300)
     assert result.returncode == 1 and not journal.exists()
-    assert result.stderr.splitlines() == [  # the smoke profile pretrains other models than params.yaml's
+    (error,) = result.stderr.splitlines()  # the smoke profile pretrains other models than params.yaml's
+    assert re.fullmatch(re.escape(
         f"error: checkpoint(s) missing: {folder}/lru_0.eqx; make them with: python experiments/profile.py smoke "
-        f"&& dvc repro pretrain@lru-0 (it writes {ROOT}/checkpoints/pretrain/)"], result.stderr
+        f"&& dvc repro pretrain@lru-0 (it writes {ROOT}/checkpoints/pretrain/), ") + r"≈ \d+ (s|min) on one core", error)
     assert driver.make_checkpoints_command("lru", [0, 3], None, True) == "dvc repro pretrain@lru-0 pretrain@lru-3"
+    # the first line says what the sweep runs on; so does the study's default name
+    assert result.stdout.splitlines()[0] == (
+        f"study bayes-lru-paper+smoke-40steps: profile paper+smoke ({ROOT}/params.yaml, --profile smoke), 40 steps "
+        "per lap, 2 laps per trial and seed, cell lru, seeds [0]")
+
+
+def test_a_fresh_clone_sweep_says_what_to_run_and_how_long_it_takes(tmp_path):
+    """`python sweeps/bayes.py --trials 100` on the paper profile: one line with the pretrain stages and their time."""
+    from experiments.estimate import duration, seconds
+    from rtrrl.config import Params
+
+    cmd = [sys.executable, str(ROOT / "sweeps/bayes.py"), "--trials", "100", "--checkpoints", str(tmp_path / "none"),
+           "--storage", str(tmp_path / "never.journal")]
+    result = subprocess.run(cmd, env=sweep_env(tmp_path), capture_output=True, text=True, timeout=300)
+    stages = ["check_params", "demos"] + [f"pretrain@lru-{s}" for s in range(5)]
+    assert result.returncode == 1 and result.stderr.splitlines()[0].endswith(
+        "; make them with: dvc repro pretrain@lru-0 pretrain@lru-1 pretrain@lru-2 pretrain@lru-3 pretrain@lru-4 "
+        f"(it writes {ROOT}/checkpoints/pretrain/), {duration(seconds(Params(), stages))} on one core")
+    assert result.stdout.startswith("study bayes-lru-paper-1000steps: profile paper ")
 
 
 KILLED = 1  # the trial whose worker kills itself, mid-trial, on its first attempt
@@ -537,3 +559,69 @@ def test_a_study_resumes_only_on_the_clones_it_started_with(tmp_path, checkpoint
     other = argparse.Namespace(**{**vars(args), "checkpoints": tmp_path / "other"})
     with pytest.raises(SystemExit, match="fine-tunes other clones: lru_0.eqx weights"):
         driver.check_clones(study, driver.clone_digests(other, params))
+
+
+def sleepy_trial_worker(args, index, n_trials):
+    """A sweep worker whose trials (an MLflow run each, as sweeps/objective.py's) run until a signal stops them."""
+    from rtrrl import tracking
+    from sweeps import driver
+
+    def objective(trial):
+        with tracking.child_run(f"sweep:{args.study_name}", driver.group_of(args.study_name), f"trial-{trial.number}",
+                                tags={"trial": trial.number}):
+            trial.suggest_float("x", 0.0, 1.0)
+            time.sleep(600)
+
+    study = optuna.load_study(study_name=args.study_name, storage=driver.storage(args.storage, args.study_name))
+    driver.optimize(study, objective, n_trials)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("sent_to", ["the sweep", "its process group"])  # kill -INT PID; Ctrl-C in a terminal
+def test_sigint_stops_the_sweep_and_its_workers_and_fails_their_trials_and_runs(tmp_path, sent_to):
+    journal = tmp_path / "stopped.journal"
+    code = ("import argparse, optuna; from sweeps import driver; from tests import test_sweeps; "
+            f"args = argparse.Namespace(workers=2, study_name='stopped', storage={str(journal)!r}); "
+            "optuna.create_study(study_name='stopped', storage=driver.storage(args.storage, 'stopped')); "
+            "driver.run_workers(test_sweeps.sleepy_trial_worker, args, lambda a: optuna.load_study("
+            "study_name='stopped', storage=driver.storage(a.storage, 'stopped')), "
+            "lambda study: max(4 - driver.finished_trials(study), 0))")
+    env = {**sweep_env(tmp_path), "DVC_ROOT": str(tmp_path), "PYTHONPATH": str(ROOT)}
+    sweep = subprocess.Popen([sys.executable, "-c", code], cwd=ROOT, env=env, stdout=subprocess.PIPE,
+                             stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    storage = lambda: optuna.storages.JournalStorage(JournalFileBackend(str(journal)))  # noqa: E731
+    deadline, running, runs, client = time.time() + 240, [], [], None
+    import mlflow
+
+    while len(running) < 2 or len(runs) < 2:  # both workers in a trial, each with its MLflow run
+        assert sweep.poll() is None and time.time() < deadline, sweep.stdout.read()[-3000:]
+        time.sleep(0.2)
+        if journal.exists():  # the sweep made the MLflow store before its workers started (no schema race)
+            trials = optuna.load_study(study_name="stopped", storage=storage()).get_trials(
+                states=(optuna.trial.TrialState.RUNNING,))
+            running = [t for t in trials if "worker" in t.user_attrs]
+        if len(running) == 2:
+            client = client or mlflow.MlflowClient(env["MLFLOW_TRACKING_URI"])  # made once the sweep made the store
+            runs = client.search_runs([client.get_experiment_by_name("rtrrl").experiment_id],
+                                      "attributes.status = 'RUNNING' and tags.trial != ''")
+    if sent_to == "the sweep":
+        os.kill(sweep.pid, signal.SIGINT)
+    else:
+        os.killpg(sweep.pid, signal.SIGINT)
+    try:
+        out, _ = sweep.communicate(timeout=120)
+    finally:  # nothing of it outlives the test, whatever happened
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(sweep.pid, signal.SIGKILL)
+    assert sweep.returncode == 130 and "Traceback" not in out and "failed with" not in out, out[-3000:]
+    assert "[stopped] interrupted: trial(s) 0, 1 failed and queued again; 0 trials finished." in out, out[-3000:]
+    for trial in running:  # the workers are gone
+        with pytest.raises(ProcessLookupError):
+            os.kill(trial.user_attrs["worker"]["pid"], 0)
+    states = [t.state.name for t in optuna.load_study(study_name="stopped", storage=storage()).trials]
+    assert states == ["FAIL", "FAIL", "WAITING", "WAITING"], states  # queued again: the next run goes on with them
+    runs = client.search_runs([client.get_experiment_by_name("rtrrl").experiment_id])
+    trial_runs = sorted((r.info.run_name, r.info.status) for r in runs if "trial" in r.data.tags)
+    assert trial_runs == [("sweep:stopped/trial-0", "FAILED"), ("sweep:stopped/trial-1", "FAILED")], trial_runs
+    (parent,) = [r for r in runs if r.data.tags.get("rtrrl.parent") == "true"]
+    assert parent.info.status == "FAILED" and parent.info.end_time is not None

@@ -118,3 +118,27 @@ def test_stage_seconds_are_the_wall_time_of_each_finished_child_run_of_the_group
     assert list(seconds) == ["timed"] and len(seconds["timed"]) == 2
     assert max(seconds["timed"]) >= 0.3 and min(seconds["timed"]) < 0.3
     assert tracking.stage_seconds("no-such-group") == {}
+
+
+def test_the_experiment_opens_on_its_runs_and_a_parent_ends_with_its_children_and_their_medians(store):
+    """MLflow 3's UI opens an experiment without the kind tag on its GenAI view; runs are named STAGE/NAME; a parent
+    runs while a child runs, ends when the last one ends and carries the median of each metric over its children."""
+    experiment = store.get_experiment(tracking.ensure_experiment())
+    assert experiment.tags["mlflow.experimentKind"] == "custom_model_development"
+    with tracking.child_run("summary", "summary-group", "lru-0") as first:
+        first.log_metrics({"return": 1.0}, step=0)
+        first.log_metrics({"return": 10.0}, step=1)  # the last lap's is the run's
+        parent = store.get_run(store.get_run(first.run_id).data.tags["mlflow.parentRunId"])
+        assert parent.info.status == "RUNNING" and parent.info.run_name == "summary"
+    with tracking.child_run("summary", "summary-group", "lru-1") as second:
+        second.log_metrics({"return": 20.0, "steps": 5.0})
+    killed = store.create_run(experiment.experiment_id, run_name="summary/lru-2",  # a run killed by SIGKILL ...
+                              tags={"mlflow.parentRunId": parent.info.run_id}).info.run_id
+    assert store.get_run(killed).info.status == "RUNNING"
+    with tracking.child_run("summary", "summary-group", "lru-2") as rerun:  # ... and the rerun that replaced it
+        rerun.log_metrics({"return": 40.0})
+    parent = store.get_run(parent.info.run_id)
+    assert [store.get_run(r.run_id).info.run_name for r in (first, second, rerun)] == [
+        "summary/lru-0", "summary/lru-1", "summary/lru-2"]
+    assert parent.info.status == "FINISHED" and parent.info.end_time == store.get_run(rerun.run_id).info.end_time
+    assert parent.data.metrics == {"return": 20.0, "steps": 5.0, "children_finished": 3, "children_failed": 0}

@@ -28,7 +28,7 @@ from rtrrl.train.closed_loop import evaluate
 
 
 def parse_args(argv=None):
-    parser = command_parser(__doc__)
+    parser = command_parser(__doc__, params=None)  # a study: its archived commands start from the paper profile
     parser.add_argument("--clone", type=Path, required=True, help="the pretrained checkpoint (θ_pre)")
     parser.add_argument("--tuned", type=Path, required=True, help="the fine-tuned checkpoint (actor.eqx of a run)")
     parser.add_argument("--directions", type=int, default=4, help="random directions to evaluate")

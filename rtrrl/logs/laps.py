@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from rtrrl.geometry import ClosedPolyline, LapCounter, side
-from rtrrl.logs.reader import POSE_TYPES, SCALAR_TYPES, TF, RunLog, read_run_log
+from rtrrl.logs.reader import POSE_TYPES, SCALAR_TYPES, TF, DamagedLogWarning, RunLog, RunLogError, read_run_log
 from rtrrl.logs.writer import Topics
 
 START_WITHIN = 0.5  # m; the simulator starts a run 0.1 m past the segment
@@ -71,15 +71,18 @@ def segment_laps(log: RunLog, start_finish: np.ndarray | None = None, line: np.n
                  start_within: float = START_WITHIN) -> list[Lap]:
     """Laps of `log`; the segment and line default to the log's "rtrrl_track" metadata. The first lap is complete
     only when the first pose lies at most `start_within` metres past the segment (see the module docstring)."""
+    poses = log.poses
+    if len(poses) == 0:
+        if log.damage:  # nothing of the run survived: an error, not an empty table
+            raise RunLogError(f"{log.path}: {log.damage}, before any pose on {log.topics.pose}: no laps readable")
+        warnings.warn(f"{log.path}: no poses on {log.topics.pose}; no laps", stacklevel=2)
+        return []
     track = log.track()
     start_finish = track.get("start_finish") if start_finish is None else np.asarray(start_finish, np.float64)
     if start_finish is None:
-        raise ValueError(f"{log.path}: no start/finish segment given and none in the log's metadata")
+        raise RunLogError(f"{log.path}: no start/finish segment given and none in the log's metadata"
+                          + (f" ({log.damage})" if log.damage else "") + "; give --start-finish AX AY BX BY")
     line = track.get("line") if line is None else line
-    poses = log.poses
-    if len(poses) == 0:
-        warnings.warn(f"{log.path}: no poses on {log.topics.pose}; no laps", stacklevel=2)
-        return []
     times = poses[:, 0]
     step = float(np.median(np.diff(times))) if len(times) > 1 else 0.0
     intervention_times = log.interventions[log.interventions[:, 1] > 0.5, 0]
@@ -96,7 +99,7 @@ def segment_laps(log: RunLog, start_finish: np.ndarray | None = None, line: np.n
     first_complete = _starts_past(poses[0, 1:3], start_finish, start_within)
     laps = []
     reward_t, reward_v = log.rewards[:, 0], log.rewards[:, 1]
-    for index, (a, b) in enumerate(zip(bounds[:-1], bounds[1:])):
+    for index, (a, b) in enumerate(zip(bounds[:-1], bounds[1:], strict=True)):
         first = a if index == 0 else a + 1  # a lap owns the poses after the previous lap's end, up to its own
         t0, t1 = times[a], times[b]
         in_lap = (reward_t >= t0) & (reward_t <= t1) if index == 0 else (reward_t > t0) & (reward_t <= t1)
@@ -196,13 +199,19 @@ def main(argv=None):
     segment = None if args.start_finish is None else np.asarray(args.start_finish).reshape(2, 2)
     try:
         line = None if args.line is None else read_line(args.line)
-        log = read_run_log(args.log, topics, args.child_frame)
-        laps = segment_laps(log, segment, line, start_within=args.start_within)
-    except ValueError as err:
+        with warnings.catch_warnings():  # the damage is said once, below, not again in Python's warning format
+            warnings.simplefilter("ignore", DamagedLogWarning)
+            log = read_run_log(args.log, topics, args.child_frame)
+        with warnings.catch_warnings(record=True) as empty:
+            warnings.simplefilter("always")
+            laps = segment_laps(log, segment, line, start_within=args.start_within)
+    except ValueError as err:  # RunLogError, a bad --line
         sys.exit(f"error: {err}")
+    if not laps:  # an intact log without a pose: no table to show
+        sys.exit(f"error: {empty[0].message if empty else f'{args.log}: no laps'}")
     print(json_rows(laps) if args.json else format_table(laps))
     if log.damage:
-        print(f"warning: {args.log} is damaged ({log.damage}); laps up to the damage are shown", file=sys.stderr)
+        print(f"warning: {args.log}: {log.damage}; the laps up to the damage are shown", file=sys.stderr)
 
 
 if __name__ == "__main__":

@@ -67,12 +67,19 @@ class RunLog:
     rewards: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  # (N, 2): t, r
     interventions: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  # (N, 2): t, flag
     event_frames: int = 0
-    damage: str | None = None  # why reading stopped early, or None for an intact log
+    damage: str | None = None  # where and why reading stopped early ("damaged at byte N of M (...)"); None: intact
 
     def track(self) -> dict:
         """{"start_finish": (2, 2), "line": (N, 2)} from the "rtrrl_track" metadata, if the log has it."""
         raw = self.metadata.get("rtrrl_track", {})
-        return {k: np.asarray(json.loads(v), np.float64) for k, v in raw.items()}
+        try:
+            track = {k: np.asarray(json.loads(v), np.float64) for k, v in raw.items()}
+        except (ValueError, TypeError) as err:
+            raise RunLogError(f"{self.path}: its rtrrl_track metadata is not JSON arrays of numbers ({err})") from None
+        shapes = {"start_finish": lambda a: a.shape == (2, 2), "line": lambda a: a.ndim == 2 and a.shape[1] == 2}
+        if bad := [k for k, fits in shapes.items() if k in track and not fits(track[k])]:
+            raise RunLogError(f"{self.path}: its rtrrl_track metadata has {', '.join(bad)} of another shape")
+        return track
 
     def has_rewards(self) -> bool:
         return self.topics.reward in self.channels
@@ -237,18 +244,20 @@ def _read_file(file: Path, log: RunLog, child_frame: str, found: _Found) -> _Dam
     return None
 
 
-def read_run_log(path: Path, topics: Topics = Topics(), child_frame: str = "base_link") -> RunLog:
+def read_run_log(path: Path, topics: Topics | None = None, child_frame: str = "base_link") -> RunLog:
     """Decode the pose, reward, intervention and event-frame topics of `path` (see module docstring);
     `child_frame` picks the transform that is the car's pose when the pose topic is TF."""
     path = Path(path)
-    log, found = RunLog(path, topics), _Found()
+    log, found = RunLog(path, topics or Topics()), _Found()
     for file in bag_files(path):
         damage = _read_file(file, log, child_frame, found)
         if damage is not None:
-            log.damage = f"{type(damage.error).__name__}: {damage.error}"
-            warnings.warn(f"{file}: damaged at byte {damage.offset} of {file.stat().st_size} ({log.damage}); "
-                          f"read {len(found.poses)} poses, {len(found.rewards)} rewards before the damage",
-                          DamagedLogWarning, stacklevel=2)
+            where = "" if file == path else f"{file.name} "
+            log.damage = (f"{where}damaged at byte {damage.offset} of {file.stat().st_size} "
+                          f"({type(damage.error).__name__}: {damage.error})")
+            warnings.warn(f"{file}: damaged at byte {damage.offset} of {file.stat().st_size} "
+                          f"({type(damage.error).__name__}: {damage.error}); read {len(found.poses)} poses, "
+                          f"{len(found.rewards)} rewards before the damage", DamagedLogWarning, stacklevel=2)
             break
     log.poses = np.asarray(found.poses, np.float64).reshape(-1, 4)
     log.rewards = np.asarray(found.rewards, np.float64).reshape(-1, 2)

@@ -29,7 +29,7 @@ import numpy as np
 import optax
 
 from rtrrl.agent import AgentConfig
-from rtrrl.config import FinetuneConfig, PPOParams
+from rtrrl.config import ConfigError, FinetuneConfig, PPOParams
 from rtrrl.flat import Flattener
 from rtrrl.model import build_network
 from rtrrl.networks import RecurrentNet
@@ -67,8 +67,8 @@ class PPOConfig(PPOParams):
         """The pipeline's PPO: params' `ppo` section with `finetune`'s shared values."""
         f = finetune
         if f.noise_correlation > 0.0:
-            raise ValueError(f"finetune.noise_correlation ({f.noise_correlation}) is RTRRL's exploration noise; the "
-                             "PPO baseline samples white noise: set it to 0 for --algo ppo")
+            raise ConfigError(f"finetune.noise_correlation ({f.noise_correlation}) is RTRRL's exploration noise; the "
+                              "PPO baseline samples white noise: set it to 0 for --algo ppo")
         return cls(**asdict(ppo), gamma=f.gamma, lam=f.lam, actor_lr=f.actor_lr, critic_lr=f.critic_lr,
                    entropy=f.entropy, penalty=f.penalty, sigma_max=f.sigma_max)
 

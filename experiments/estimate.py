@@ -1,0 +1,121 @@
+"""How long the pipeline takes on a profile, said before it starts (`experiments/check.py`, `experiments/repro.py`, the
+sweeps' missing-checkpoint message).
+
+Each dvc.yaml stage of one (cell, seed) costs a fixed part (process start-up, JAX's compilation, DVC's
+bookkeeping) and a part that grows with its work: frames of behaviour cloning, steps of fine-tuning and evaluation.
+Both are measured: the work part on the paper profile (docs/pipeline.md, "How long the paper profile takes": the
+median seconds per member, one core per member), the fixed part on the smoke profile (its `dvc repro` in a fresh
+clone: 368 s wall for 30 stages, one at a time, on a 2-core machine), and the work part is scaled by the settings
+that set its size. The result is an estimate for this kind of machine (±30 %), not a promise.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from collections.abc import Iterable
+
+from rtrrl.config import Params
+
+#: Seconds outside a stage's own work (process start-up, imports, DVC hashing), from the smoke run.
+OVERHEAD_S = 5.0
+
+
+def _fine_tuning_steps(p: Params, laps: int) -> float:
+    """CarRacing fine-tuning's steps, an evaluation step after each lap counted as half of a learning step."""
+    evaluations = len(p.env.eval_tracks) if p.env.eval_every_lap else 0
+    return laps * p.env.lap_steps * (1.0 + 0.5 * evaluations)
+
+
+_PAPER = Params()
+#: stage → (fixed seconds, seconds on the paper profile, the size of its work in params).
+STAGES = {
+    "demos": (0.7, 8.0, lambda p: p.demos.episodes * p.demos.frames),
+    "pretrain": (7.5, 380.0, lambda p: p.pretrain.epochs * p.demos.episodes * p.demos.frames),
+    "evaluate_pretrained": (3.8, 19.0, lambda p: len(p.env.eval_tracks) * p.env.lap_steps),
+    "finetune": (11.0, 167.0, lambda p: _fine_tuning_steps(p, p.finetune.laps)),
+    "evaluate_finetuned": (3.7, 16.0, lambda p: len(p.env.eval_tracks) * p.env.lap_steps),
+    "shift": (7.0, 98.0, lambda p: p.shift.laps * p.env.lap_steps),
+    "ppo": (22.0, 193.0, lambda p: _fine_tuning_steps(p, p.finetune.laps)),
+    "evaluate_ppo": (3.3, 18.0, lambda p: len(p.env.eval_tracks) * p.env.lap_steps),
+    "lt_demos": (0.5, 16.0, lambda p: p.linetracking.sessions * p.linetracking.frames),
+    "lt_pretrain": (12.0, 850.0, lambda p: p.pretrain.epochs * p.linetracking.sessions * p.linetracking.frames),
+    "lt_evaluate_pretrained": (3.9, 18.0, lambda p: p.linetracking.eval_laps * p.linetracking.max_lap_steps),
+    "lt_finetune": (10.4, 47.0, lambda p: p.linetracking.laps * p.linetracking.max_lap_steps),
+    "lt_evaluate_finetuned": (3.8, 11.0, lambda p: p.linetracking.eval_laps * p.linetracking.max_lap_steps),
+    "lt_shift@shift": (5.0, 40.0, lambda p: p.linetracking.shift_laps * p.linetracking.max_lap_steps),
+    "lt_shift@shift_sun": (5.2, 60.0, lambda p: p.linetracking.shift_laps * p.linetracking.max_lap_steps),
+    "report": (30.0, 60.0, lambda p: len(p.cells) * len(p.seeds) + len(p.linetracking.cells) * len(p.seeds)),
+    "check_params": (2.0, 2.0, lambda p: 1),
+}
+CARRACING_MEMBER = ("pretrain", "evaluate_pretrained", "finetune", "evaluate_finetuned", "shift", "ppo", "evaluate_ppo")
+LINETRACKING_MEMBER = ("lt_pretrain", "lt_evaluate_pretrained", "lt_finetune", "lt_evaluate_finetuned",
+                       "lt_shift@shift", "lt_shift@shift_sun")
+
+
+def stage_seconds(p: Params, stage: str) -> float:
+    """The estimated wall seconds of one run of `stage` (a key of `STAGES`) under `p`, its overhead included."""
+    fixed, paper, size = STAGES[stage]
+    return OVERHEAD_S + fixed + (paper - fixed) * size(p) / size(_PAPER)
+
+
+def kind_of(dvc_stage: str) -> str:
+    """The `STAGES` key of a dvc.yaml stage name: `pretrain@lru-0` → pretrain, `lt_shift@lrcssm-0-shift_sun` →
+    lt_shift@shift_sun."""
+    name, _, item = dvc_stage.partition("@")
+    return f"{name}@{item.rsplit('-', 1)[1]}" if name == "lt_shift" else name
+
+
+def pipeline_stages(p: Params) -> Counter:
+    """How many times each `STAGES` key runs in the whole pipeline of `p` (dvc.yaml's matrices)."""
+    counts = Counter({"check_params": 1, "demos": 1, "lt_demos": 1, "report": 1})
+    for stage in CARRACING_MEMBER:
+        counts[stage] += len(p.cells) * len(p.seeds)
+    for stage in LINETRACKING_MEMBER:
+        counts[stage] += len(p.linetracking.cells) * len(p.seeds)
+    return counts
+
+
+def seconds(p: Params, stages: Iterable[str] | Counter | None = None) -> float:
+    """Estimated seconds of running `stages` (dvc.yaml names, or a `pipeline_stages` count; None: the whole pipeline)
+    one at a time."""
+    counts = pipeline_stages(p) if stages is None else stages
+    if not isinstance(counts, Counter):
+        counts = Counter(kind_of(name) for name in counts)
+    return sum(n * stage_seconds(p, stage) for stage, n in counts.items())
+
+
+#: experiments/repro.py's own cost: queueing a member's DVC experiment (one after another), and the final `dvc repro`
+#: that restores the members from the run cache.
+QUEUE_S, RESTORE_S = 25.0, 60.0
+
+
+def with_jobs(p: Params, total: float, jobs: int, members: int | None = None) -> float:
+    """The wall time of `total` seconds of stages with `jobs` (cell, seed) members side by side (repro.py): the
+    members share the cores; the demonstrations, the report and the queueing of each of the `members` (default: all
+    of the pipeline's) do not."""
+    if members is None:
+        members = len(set(p.cells) | set(p.linetracking.cells)) * len(p.seeds)
+    serial = stage_seconds(p, "demos") + stage_seconds(p, "lt_demos") + stage_seconds(p, "report")
+    return serial + max(total - serial, 0.0) / max(jobs, 1) + QUEUE_S * members + RESTORE_S
+
+
+def duration(s: float) -> str:
+    """≈ 40 s, ≈ 6 min, ≈ 8.3 h."""
+    if s < 90:
+        return f"≈ {s:.0f} s"
+    if s < 90 * 60:
+        return f"≈ {s / 60:.0f} min"
+    return f"≈ {s / 3600:.1f} h"
+
+
+def pipeline_line(p: Params, label: str) -> str:
+    """One line: the profile, the stages of its whole pipeline and how long they take, one at a time and on 2 cores,
+    and, for a long one, the command of a run that finishes in minutes."""
+    counts = pipeline_stages(p)
+    total = seconds(p, counts)
+    line = (f"{label}: the whole pipeline is {sum(counts.values())} stages, {duration(total)} one stage at a time "
+            f"(dvc repro), {duration(with_jobs(p, total, 2))} with python experiments/repro.py --jobs 2 on 2 cores; "
+            "stages already up to date are skipped")
+    if total > 30 * 60:
+        line += "; a run of minutes: python experiments/profile.py smoke && dvc repro"
+    return line

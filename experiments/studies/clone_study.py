@@ -1,7 +1,8 @@
 """Clone study (a benchmark command, not a test): demonstrations → behaviour cloning → closed-loop evaluation
 for every cell × seed on CarRacing, and the table of how well the clones drive.
 
-    python experiments/studies/clone_study.py                                  # 3 cells x 5 seeds -> experiments/studies/archive/2026-12-15_clones-selected-by-driving/
+    python experiments/studies/clone_study.py --out OUT                        # 3 cells x 5 seeds
+    python experiments/studies/clone_study.py --epochs 8 --select-by val_loss --out OUT     # the paper-like clones
     python experiments/studies/clone_study.py --cells lrcssm --seeds 0 1 --out /tmp/study --epochs 10
 
 Per (cell, seed): BC on the same demonstrations (3 x 1000 frames of the scripted driver, recorded once into
@@ -204,7 +205,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--cells", nargs="+", choices=sorted(CELLS), default=["ctrnn", "lru", "lrcssm"])
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
-    parser.add_argument("--out", type=Path, default=Path("experiments/studies/archive/2026-12-15_clones-selected-by-driving"))
+    parser.add_argument("--out", type=Path, required=True,
+                        help="the study's folder, e.g. experiments/studies/archive/DATE_QUESTION (resumable)")
     parser.add_argument("--tracks", type=int, nargs="+", default=list(EVAL_SEEDS), help="evaluation track seeds")
     parser.add_argument("--demo-episodes", type=int, default=3)
     parser.add_argument("--demo-frames", type=int, default=1000)

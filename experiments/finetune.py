@@ -33,7 +33,7 @@ from rtrrl.tasks import TASKS
 
 RUN_FLAGS = [
     Flag("--laps", "laps", "laps to drive"),
-    Flag("--track-seed", "env.finetune_track", "CarRacing track of every lap (of lap 0 with --new-track-every-lap)"),
+    Flag("--track-seed", "env.finetune_track", "CarRacing track of every lap (with --track-per-seed: + 1000·seed)"),
     Flag("--track-per-seed", "env.track_per_seed", "CarRacing: seed s on track --track-seed + 1000·s"),
 ]
 SHIFT_FLAGS = [

@@ -4,11 +4,13 @@
     python -m rtrrl.bench agent [--hidden 32 64 128] [--vmapped 5]
     python -m rtrrl.bench linetracking [--hidden 64] [--steps 3000]
     python -m rtrrl.bench carracing [--tracks 0 1 2] [--steps 1000] [--laps 10] [--checkpoint MODEL.eqx]
+    python -m rtrrl.bench bc [--batch 2 4 8 16 32] [--cells lrcssm] [--tasks carracing linetracking]
 
 Every measured function is jitted and takes and returns one flat buffer (see `rtrrl.flat`), as the
 fine-tuning loop does; the numbers are wall-clock latencies of single calls including dispatch. `carracing`
 times the environments alone (no JAX): gymnasium's CarRacing-v3 against `rtrrl.envs.fast_carracing`; then
 the end-to-end RTRRL fine-tuning run (`rtrrl.train.lap_run.rtrrl_finetune`, `--laps` laps) on each of the two.
+`bc` times behaviour cloning's epochs (`rtrrl.train.bc.train_bc`, the pretraining defaults) against the batch size.
 """
 
 from __future__ import annotations
@@ -338,6 +340,51 @@ def _drive_carracing(env, seed: int, steps: int, step_times: list, reset_times: 
     return outputs
 
 
+#: The observation of each task's demonstrations: (frame shape, values drawn from 0..high).
+DEMO_FRAMES = {"carracing": ((96, 96, 3), 255), "linetracking": ((64, 128, 2), 1)}
+
+
+def bench_bc(tasks, cells, batch_sizes, episodes: int, frames: int, epochs: int = 3) -> list[dict]:
+    """Behaviour cloning's throughput on one core against the batch size: `epochs` epochs of `train_bc` (the first
+    compiles and is not counted) on random demonstrations of the task's shape, with the pretraining defaults
+    otherwise (windows of 32 frames carrying the recorded state, ±4-pixel shifts, validation, no selection).
+    Frames/s counts training frames per second of the epoch's wall time, the recording pass and validation included."""
+    from rtrrl.config import Params
+    from rtrrl.stages import bc_config, model_spec
+    from rtrrl.tasks import TASKS
+    from rtrrl.train.bc import train_bc
+
+    params = Params()
+    rows = []
+    for name in tasks:
+        task, (shape, high) = TASKS[name], DEMO_FRAMES[name]
+        rng = np.random.default_rng(0)
+        low, top = np.asarray(task.action_low), np.asarray(task.action_high)
+        demos = [(rng.integers(0, high + 1, (frames, *shape), dtype=np.uint8),
+                  rng.uniform(low, top, (frames, len(low))).astype(np.float32)) for _ in range(episodes)]
+        for cell in cells:
+            spec = model_spec(params.model, task, cell, shape)
+            for batch in batch_sizes:
+                config = dataclasses.replace(bc_config(params, task), epochs=epochs, batch_size=batch, keep_best=False)
+                _, history = train_bc(spec.build(jax.random.PRNGKey(0)), spec.policy, demos, config,
+                                      key=jax.random.PRNGKey(1))
+                seconds = float(np.median(np.diff([row["time"] for row in history])))
+                trained = round((1 - config.val_fraction) * episodes * frames / config.seq_len) * config.seq_len
+                rows.append({"task": name, "cell": cell, "batch": batch, "epoch_seconds": seconds,
+                             "updates_per_epoch": -(-trained // (config.seq_len * batch)),
+                             "frames_per_second": trained / seconds})
+                print(f"{name:12s} {cell:7s} batch {batch:3d}: {seconds:6.1f} s per epoch, "
+                      f"{trained / seconds:6.0f} frames/s, {rows[-1]['updates_per_epoch']} updates")
+    return rows
+
+
+def run_bc(args, core):
+    rows = bench_bc(args.tasks, args.cells, args.batch, args.episodes, args.frames)
+    write(args.out, args.which, rows, {"tasks": args.tasks, "cells": args.cells, "batch": args.batch,
+                                       "episodes": args.episodes, "frames": args.frames, "core": core,
+                                       "load_average_after": os.getloadavg()})
+
+
 def machine() -> dict:
     return {
         "jax": jax.__version__,
@@ -407,13 +454,20 @@ def main(argv=None):
     racing.add_argument("--laps", type=int, default=10, help="fine-tuning laps per renderer (0: no fine-tuning run)")
     racing.add_argument("--checkpoint", type=Path, default=None,
                         help="pretrained model to fine-tune (default: the pipeline's model, untrained)")
-    for p in (cells, agent, line, racing):
+    bc = sub.add_parser("bc", help="behaviour cloning's frames per second against the batch size")
+    bc.add_argument("--tasks", nargs="+", choices=sorted(DEMO_FRAMES), default=sorted(DEMO_FRAMES))
+    bc.add_argument("--cells", nargs="+", default=["lrcssm"])
+    bc.add_argument("--batch", type=int, nargs="+", default=[2, 4, 8, 16, 32])
+    bc.add_argument("--episodes", type=int, default=3, help="random demonstrations (CarRacing's: 3)")
+    bc.add_argument("--frames", type=int, default=1000, help="frames per demonstration")
+    for p in (cells, agent, line, racing, bc):
         p.add_argument("--out", type=Path, default=DEFAULT_OUT, help="folder for the JSON file")
         p.add_argument("--all-cores", action="store_true", help="do not pin the process to one core")
     cells.set_defaults(run=run_cells)
     agent.set_defaults(run=run_agent)
     line.set_defaults(run=run_linetracking)
     racing.set_defaults(run=run_carracing)
+    bc.set_defaults(run=run_bc)
     args = parser.parse_args(argv)
     core = None if args.all_cores else pin_to_one_core()
     args.run(args, core)

@@ -50,7 +50,7 @@ def centreline_lines(section) -> list[str]:
             if splits := episode_splits(section, model, cell, keypoints):
                 values = [np.nanmedian([s[f] for s in splits]) if any(np.isfinite(s[f]) for s in splits)
                           else np.nan for f in fields]
-                lines.append(f"| {cell} | {name} | " + " | ".join(form.format(v) for form, v in zip(fields.values(), values))
-                             + " |")
+                cells = [form.format(v) if np.isfinite(v) else "—" for form, v in zip(fields.values(), values)]
+                lines.append(f"| {cell} | {name} | " + " | ".join(cells) + " |")
     env.close()
-    return lines + [""]
+    return lines + ["", "—: no evaluation reached that part of a track (e.g. laps too short to reach a turn).", ""]

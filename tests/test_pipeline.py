@@ -49,6 +49,7 @@ def test_smoke_pipeline_with_dvc_repro_in_a_clone(tmp_path):
     centreline = [line for line in report.splitlines() if line.startswith(("| lru | pretrained |", "| lru | RTRRL |",
                                                                            "| lru | PPO |"))]
     assert len(centreline) == 3 and all(line.count("|") == 8 for line in centreline)  # where the penalty comes from
+    assert "nan" not in report.lower()  # no NaN cell: a part of the track no lap reached says so
     ppo_rows = [line for line in report.splitlines() if line.startswith("| lru |") and "±" in line]
     assert len(ppo_rows) == 1 and "nan" not in ppo_rows[0]  # the PPO-vs-RTRRL table has both numbers
     summary = [line for line in report.splitlines() if line.startswith(("| RTRRL, ", "| PPO, "))]

@@ -9,7 +9,11 @@ Per transition (o_t, a_t, r_t, o_{t+1}), with all forward passes at the current 
     δ  = r_t + γ (1 − term) v' − v̂_t                          truncation bootstraps, termination doesn't
     θ_C ← θ_C + α_C D(δ e_C)
     θ_A ← θ_A + α_A D(δ e_A + η_H ∇H − β_π ∇KL(π_θ ‖ π_pre) − 2β (θ_A − θ_pre))
-    (h_A', J_A', z') = actor(x; h_A, J_A),   u_{t+1} ~ N(μ(z'), σ(z'))
+    (h_A', J_A', z') = actor(x; h_A, J_A),   u_{t+1} ~ π(· | z')
+
+π is the agent's policy family (`rtrrl.policy`): the tanh-Gaussian u ~ N(μ(z), σ(z)) for a box of actions, or
+the categorical softmax(z) over discrete ones (`Agent.for_space` picks it); the agent sees only the family's
+interface (its score, entropy, KL, sample and the action it maps u to).
 
 With `noise_correlation` ρ > 0 the exploration noise is AR(1) within an episode (u = μ + σ ε, ε_{t+1} =
 ρ ε_t + √(1 − ρ²) ξ): a steering deviation lasts ≈ 1/(1 − ρ) steps instead of one. Then π(u_t | h_t, u_{t−1})
@@ -47,7 +51,7 @@ from rtrrl.guard import FiniteGuard, GuardState, all_finite
 from rtrrl.model import build_network
 from rtrrl.networks import RecurrentNet
 from rtrrl.optim import Optimizer, Schedule
-from rtrrl.policy import TanhGaussian
+from rtrrl.policy import Categorical, TanhGaussian, policy_for_space
 
 PyTree = Any
 
@@ -69,7 +73,8 @@ class AgentConfig:
     anchor: float = 0.0  # β_π of −β_π ∇KL(π_θ(·|h_t) ‖ π_pre(·|h_pre,t)): the pretrained actor as a behaviour anchor
     penalty: float = 1e-5
     sigma_max: float | None = None  # the behaviour policy's σ cap while fine-tuning (None: the model's σ_max)
-    noise_correlation: float = 0.0  # ρ of the behaviour policy's AR(1) exploration noise (0: white; `TanhGaussian._correlated`)
+    # ρ of the behaviour policy's AR(1) exploration noise (0: white; `TanhGaussian._correlated`)
+    noise_correlation: float = 0.0
     max_skips: int = 10
 
     def __post_init__(self):
@@ -118,7 +123,7 @@ class AgentState(NamedTuple):
     e_critic: RecurrentNet
     opt_actor: PyTree
     opt_critic: PyTree
-    u: jax.Array  # pre-squash sample of the current action
+    u: jax.Array  # the policy's sample of the current action (tanh-Gaussian: pre-squash; categorical: the index)
     previous: Previous | None  # the actor's step t − 1; None with white noise (noise_correlation 0)
     key: jax.Array
     step: jax.Array  # int32: updates applied so far
@@ -184,12 +189,13 @@ def _axpy(a, x, y):
 
 @dataclass(frozen=True, eq=False)
 class Agent:
-    """Static description of an RTRRL agent. Build with `Agent.create`.
+    """Static description of an RTRRL agent. Build with `Agent.create` (a box of actions) or `Agent.for_space`.
 
-    `policy` is the behaviour policy: the model's, with σ capped at `config.sigma_max` when that is set.
+    `policy` is the behaviour policy, a family of `rtrrl.policy`: the model's, with σ capped at `config.sigma_max`
+    when that is set (a tanh-Gaussian's).
     """
 
-    policy: TanhGaussian
+    policy: TanhGaussian | Categorical
     config: AgentConfig
     obs_size: int
     cell: str
@@ -198,19 +204,33 @@ class Agent:
 
     def __post_init__(self):
         object.__setattr__(self, "policy", self.policy.capped(self.config.sigma_max))
+        if self.config.noise_correlation > 0.0 and not self.policy.correlated_noise:
+            raise ValueError(f"noise_correlation ({self.config.noise_correlation}) needs a policy with AR(1) noise; "
+                             f"{type(self.policy).__name__} has none")
 
     @classmethod
     def create(cls, obs_size, low, high, *, cell="lru", hidden_size=64, config=None, **cell_options):
-        policy = TanhGaussian.for_box(low, high)
+        """An agent with the tanh-Gaussian policy on the action box [low, high]."""
+        return cls.with_policy(TanhGaussian.for_box(low, high), obs_size, cell=cell, hidden_size=hidden_size,
+                               config=config, **cell_options)
+
+    @classmethod
+    def for_space(cls, obs_size, action_space, *, cell="lru", hidden_size=64, config=None, **cell_options):
+        """An agent whose policy family fits the gymnasium `action_space` (`rtrrl.policy.policy_for_space`)."""
+        return cls.with_policy(policy_for_space(action_space), obs_size, cell=cell, hidden_size=hidden_size,
+                               config=config, **cell_options)
+
+    @classmethod
+    def with_policy(cls, policy, obs_size, *, cell="lru", hidden_size=64, config=None, **cell_options):
         return cls(policy, config or AgentConfig(), obs_size, cell, hidden_size, tuple(sorted(cell_options.items())))
 
     @property
     def metric_names(self) -> tuple[str, ...]:
         """Names of the step's metrics: STEP_METRICS (param_distance = ‖θ_A − θ_pre‖₂, the actor's distance from
-        the pretrained one), with an anchor kl_reference (KL_t+1 of `actor_gradients`, at the new step), then
-        sigma_0 … sigma_{A−1}, the policy's σ at the new step."""
+        the pretrained one), with an anchor kl_reference (KL_t+1 of `actor_gradients`, at the new step), then the
+        policy's diagnostics at the new step (tanh-Gaussian: sigma_0 … sigma_{A−1}; categorical: prob_0 …)."""
         kl = ("kl_reference",) if self.config.anchor > 0.0 else ()
-        return STEP_METRICS + kl + tuple(f"sigma_{i}" for i in range(self.policy.action_size))
+        return STEP_METRICS + kl + self.policy.diagnostic_names
 
     @property
     def guard(self) -> FiniteGuard:
@@ -223,7 +243,7 @@ class Agent:
 
     # -- construction -----------------------------------------------------------------------------
     def new_actor(self, key, dtype=jnp.float32) -> RecurrentNet:
-        return build_network(self.cell, self.obs_size, self.hidden_size, 2 * self.policy.action_size, key,
+        return build_network(self.cell, self.obs_size, self.hidden_size, self.policy.head_size, key,
                              self.cell_options, dtype)
 
     def new_critic(self, key, dtype=jnp.float32) -> RecurrentNet:
@@ -247,8 +267,8 @@ class Agent:
             reference_rec=blank(actor, traced=False) if self.config.anchor > 0.0 else None,
             e_actor=_zeros(actor), e_critic=_zeros(critic),
             opt_actor=self.optimizers[0].init(actor), opt_critic=self.optimizers[1].init(critic),
-            u=jnp.zeros(self.policy.action_size, dtype),
-            previous=(Previous(blank(actor), jnp.zeros(self.policy.action_size, dtype), jnp.zeros((), dtype))
+            u=self.policy.blank_sample(dtype),
+            previous=(Previous(blank(actor), self.policy.blank_sample(dtype), jnp.zeros((), dtype))
                       if self.config.noise_correlation > 0.0 else None),
             key=k_run,
             step=i32(0), guard=GuardState.init(),
@@ -291,7 +311,7 @@ class Agent:
 
     def actor_gradients(self, s: AgentState):
         """(∇θ_A log π(a_t | h_A,t), ∇θ_A (η_H H_t − β_π KL_t)) through the actor's traces, u_t held constant; the
-        second is None when η_H = β_π = 0. KL_t = KL(π_θ(·|h_A,t) ‖ π_pre(·|h_pre,t)) (`TanhGaussian.kl`)."""
+        second is None when η_H = β_π = 0. KL_t = KL(π_θ(·|h_A,t) ‖ π_pre(·|h_pre,t)) (the family's `kl`)."""
         rec, u = s.actor_rec, jax.lax.stop_gradient(s.u)
         if s.previous is None:
             g_logp = self._score_gradient(s, rec, jax.grad(self.policy.log_prob)(rec.z, u))
@@ -399,23 +419,27 @@ class Agent:
 
         previous_rec = s.actor_rec
         s = s._replace(
-            actor=actor, critic=critic, good=good, actor_rec=actor_rec, critic_rec=critic_rec, reference_rec=reference_rec,
-            e_actor=e_actor, e_critic=e_critic, opt_actor=kept.opt_actor, opt_critic=kept.opt_critic,
+            actor=actor, critic=critic, good=good, actor_rec=actor_rec, critic_rec=critic_rec,
+            reference_rec=reference_rec, e_actor=e_actor, e_critic=e_critic, opt_actor=kept.opt_actor,
+            opt_critic=kept.opt_critic,
             step=s.step + ok.astype(jnp.int32), guard=guard,
         )
-        previous = None if s.previous is None else Previous(previous_rec, s.u, (~restart).astype(s.previous.valid.dtype))
+        previous = (None if s.previous is None
+                    else Previous(previous_rec, s.u, (~restart).astype(s.previous.valid.dtype)))
         u, key = self._sample(s, actor_rec, previous)
         s = s._replace(u=u, key=key, previous=previous)
-        distance = jnp.sqrt(sum(jnp.sum((a - p) ** 2) for a, p in zip(jax.tree.leaves(actor), jax.tree.leaves(s.actor_pre))))
+        pairs = zip(jax.tree.leaves(actor), jax.tree.leaves(s.actor_pre), strict=True)
+        distance = jnp.sqrt(sum(jnp.sum((a - p) ** 2) for a, p in pairs))
         metrics = jnp.concatenate([
             jnp.stack([td, proposal.v_now, self.policy.entropy(s.actor_rec.z), (~ok), restore, proposal.lr_actor,
                        done, distance]),
-            jnp.zeros(0, td.dtype) if reference_rec is None else jnp.stack([self.policy.kl(actor_rec.z, reference_rec.z)]),
-            self.policy.split(s.actor_rec.z)[1],
+            (jnp.zeros(0, td.dtype) if reference_rec is None
+             else jnp.stack([self.policy.kl(actor_rec.z, reference_rec.z)])),
+            self.policy.diagnostics(s.actor_rec.z),
         ]).astype(td.dtype)
         return s, self._action(u), metrics
 
-    def compile(self, example: AgentState, encode=None, vmapped: bool = False) -> "CompiledAgent":
+    def compile(self, example: AgentState, encode=None, vmapped: bool = False) -> CompiledAgent:
         return CompiledAgent.build(self, example, encode, vmapped)
 
 
@@ -429,7 +453,7 @@ class CompiledAgent:
     step: Any  # (Buffers, obs_next, r, term, trunc, obs_start) -> (Buffers, action, metrics)
 
     @classmethod
-    def build(cls, agent: Agent, example: AgentState, encode=None, vmapped: bool = False) -> "CompiledAgent":
+    def build(cls, agent: Agent, example: AgentState, encode=None, vmapped: bool = False) -> CompiledAgent:
         """`encode` (obs → x, e.g. a frozen CNN encoder) runs inside the jitted functions.
 
         With `vmapped`, both functions take a leading batch axis on every argument: several agents (e.g.

@@ -17,7 +17,7 @@ import jax.numpy as jnp
 
 from rtrrl.autoencoder import ConvEncoder, PooledDecoder
 from rtrrl.networks import RecurrentNet
-from rtrrl.policy import TanhGaussian
+from rtrrl.policy import Categorical, TanhGaussian
 
 READOUT_SCALE = 0.1
 
@@ -64,14 +64,20 @@ class ModelSpec:
     pool: int = 4
     cell_options: dict = field(default_factory=dict)
     obs_max: float = 255.0  # integer observations are divided by this (1 for binary event frames)
+    actions: int = 0  # n > 0: a categorical policy over n discrete actions (action_scale empty); 0: the tanh-Gaussian
+
+    def __post_init__(self):
+        if self.actions and len(self.action_scale):
+            raise ValueError(f"a categorical model ({self.actions} actions) has no action_scale, "
+                             f"got {self.action_scale}")
 
     @property
     def uses_frames(self) -> bool:
         return len(self.obs_shape) == 3
 
     @property
-    def policy(self) -> TanhGaussian:
-        return TanhGaussian(tuple(self.action_scale))
+    def policy(self) -> TanhGaussian | Categorical:
+        return Categorical(self.actions) if self.actions else TanhGaussian(tuple(self.action_scale))
 
     @property
     def input_size(self) -> int:
@@ -79,7 +85,7 @@ class ModelSpec:
 
     def build(self, key: jax.Array) -> BCModel:
         k_enc, k_dec, k_actor = jax.random.split(key, 3)
-        actor = build_network(self.cell, self.input_size, self.hidden, 2 * len(self.action_scale), k_actor,
+        actor = build_network(self.cell, self.input_size, self.hidden, self.policy.head_size, k_actor,
                               self.cell_options)
         if not self.uses_frames:
             return BCModel(actor, int_scale=1.0 / self.obs_max)
@@ -88,10 +94,14 @@ class ModelSpec:
                        PooledDecoder(self.latent, frame, key=k_dec, pool=self.pool), int_scale=1.0 / self.obs_max)
 
     def to_json(self) -> dict:
-        return asdict(self)
+        """The fields as JSON; `actions` only for a categorical model (a continuous one's header is as before)."""
+        data = asdict(self)
+        if not self.actions:
+            del data["actions"]
+        return data
 
     @classmethod
-    def from_json(cls, data: dict) -> "ModelSpec":
+    def from_json(cls, data: dict) -> ModelSpec:
         data = dict(data)
         for name in ("action_scale", "obs_shape"):
             data[name] = tuple(data[name])

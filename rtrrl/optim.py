@@ -1,7 +1,8 @@
 """Learning-rate schedules and the optimiser spec of each RTRRL network.
 
 The agent hands over an *ascent direction* d (e.g. δ·e for TD(λ)); `Optimizer.build` turns it into the
-parameter change α_t · D(d), D the identity (plain SGD, as in the paper) or Adam's normalisation.
+parameter change α_t · D(clip(d)), D the identity (plain SGD, as in the paper) or Adam's normalisation, clip an
+optional global-norm clip of d (the RTRRL paper's "gradient norm clip 1.0", applied before Adam as in its code).
 """
 
 from __future__ import annotations
@@ -64,9 +65,15 @@ class Optimizer:
 
     schedule: Schedule
     adam: bool = False
+    clip: float | None = None  # d ← d · min(1, clip/‖d‖₂) over the whole network before D (None: no clip)
+
+    def __post_init__(self):
+        if self.clip is not None and not self.clip > 0.0:
+            raise ValueError(f"clip must be > 0 (or None), got {self.clip}")
 
     def build(self) -> optax.GradientTransformation:
-        """The optax transformation d ↦ α_t·D(d) (add it with `optax.apply_updates`); its state counts the
+        """The optax transformation d ↦ α_t·D(clip(d)) (add it with `optax.apply_updates`); its state counts the
         updates, so α_t is the schedule at the number of updates applied before this one."""
         step = optax.scale_by_schedule(self.schedule.optax())
-        return optax.chain(optax.scale_by_adam(), step) if self.adam else step
+        rule = optax.chain(optax.scale_by_adam(), step) if self.adam else step
+        return rule if self.clip is None else optax.chain(optax.clip_by_global_norm(self.clip), rule)

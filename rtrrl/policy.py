@@ -12,14 +12,23 @@ cloning. So
 `u` is data when differentiating log π (the caller holds it constant); the mode is m ⊙ tanh(μ).
 σ_min = 0.05 by default: the score (u − μ)/σ² scales RTRRL's steps by 1/σ², and with σ_min = 1e-3 even the
 paper's α_A = 1e-6 moved a cloned CarRacing policy by O(1) per step.
+
+**Policy families** (docs/design.md § The agent step): the agent, the evaluation and PPO are given a family and
+use only its interface, never its type: `head_size` (the size of z), `blank_sample(dtype)` (the sample before
+the first step), `sample(key, z)` → u, `log_prob(z, u)` (u held constant), `entropy(z)`, `kl(z, z_ref)`,
+`squash(u)` (the environment's action), `mode(z)`, `capped(σ_max)`, `diagnostics(z)` with `diagnostic_names`
+(the agent's per-step metrics after its own), and `correlated_noise` (whether `sample_correlated` and
+`correlated_log_prob` exist). `TanhGaussian` is the continuous family, `Categorical` the discrete one;
+`policy_for_space` picks one from a gymnasium action space.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
+from typing import ClassVar
 
 import jax
 import jax.numpy as jnp
@@ -43,6 +52,7 @@ class TanhGaussian:
     scale: tuple[float, ...]
     sigma_min: float = 0.05
     sigma_max: float = 2.0
+    correlated_noise: ClassVar[bool] = True  # AR(1) exploration noise is defined (`sample_correlated`)
 
     def __post_init__(self):
         scale = np.asarray(self.scale, float)
@@ -52,17 +62,34 @@ class TanhGaussian:
             raise ValueError(f"need 0 < sigma_min < sigma_max, got {self.sigma_min}, {self.sigma_max}")
 
     @classmethod
-    def for_box(cls, low: Sequence[float], high: Sequence[float], **options) -> "TanhGaussian":
+    def for_box(cls, low: Sequence[float], high: Sequence[float], **options) -> TanhGaussian:
         """The policy for an environment whose action box is [low, high]."""
         return cls(action_scale(low, high), **options)
 
-    def capped(self, sigma_max: float | None) -> "TanhGaussian":
+    def capped(self, sigma_max: float | None) -> TanhGaussian:
         """The same family with σ ≤ `sigma_max` (None: unchanged): fine-tuning's behaviour policy."""
         return self if sigma_max is None else dataclasses.replace(self, sigma_max=sigma_max)
 
     @property
     def action_size(self) -> int:
         return len(self.scale)
+
+    @property
+    def head_size(self) -> int:
+        """The size of the head output z = (μ, s)."""
+        return 2 * self.action_size
+
+    def blank_sample(self, dtype) -> jax.Array:
+        """The pre-squash sample before the first step: u = 0."""
+        return jnp.zeros(self.action_size, dtype)
+
+    @property
+    def diagnostic_names(self) -> tuple[str, ...]:
+        return tuple(f"sigma_{i}" for i in range(self.action_size))
+
+    def diagnostics(self, z: jax.Array) -> jax.Array:
+        """σ per action dimension."""
+        return self.split(z)[1]
 
     def split(self, z: jax.Array) -> tuple[jax.Array, jax.Array]:
         """(μ, σ) from the head output z ∈ R^{2A}."""
@@ -140,3 +167,81 @@ class TanhGaussian:
         """The evaluation action: m ⊙ tanh(μ)."""
         mu, _ = self.split(z)
         return self.squash(mu)
+
+
+@dataclass(frozen=True)
+class Categorical:
+    """π(a | z) = softmax(z)_a over `n` discrete actions a ∈ {0, …, n − 1}; z ∈ R^n are the logits and the
+    sample u is the action index itself (int32), so `squash` is the identity. With u held constant,
+
+        log π(u | z) = z_u − logsumexp(z),   ∂ log π/∂z = onehot(u) − softmax(z),
+
+    the score the agent's traces carry (tests/test_categorical.py against BPTT)."""
+
+    n: int
+    correlated_noise: ClassVar[bool] = False
+
+    def __post_init__(self):
+        if not (isinstance(self.n, int) and self.n >= 2):
+            raise ValueError(f"a categorical policy needs n ≥ 2 actions, got {self.n!r}")
+
+    def capped(self, sigma_max: float | None) -> Categorical:
+        """No σ to cap: `sigma_max` must be None."""
+        if sigma_max is not None:
+            raise ValueError(f"sigma_max ({sigma_max}) caps a Gaussian's σ; a categorical policy has none")
+        return self
+
+    @property
+    def head_size(self) -> int:
+        return self.n
+
+    def blank_sample(self, dtype=None) -> jax.Array:
+        """Action 0 (`dtype` is ignored: the sample is an index)."""
+        return jnp.zeros((), jnp.int32)
+
+    @property
+    def diagnostic_names(self) -> tuple[str, ...]:
+        return tuple(f"prob_{i}" for i in range(self.n))
+
+    def diagnostics(self, z: jax.Array) -> jax.Array:
+        """The action probabilities softmax(z)."""
+        return jax.nn.softmax(z)
+
+    def log_probs(self, z: jax.Array) -> jax.Array:
+        return jax.nn.log_softmax(z)
+
+    def sample(self, key: jax.Array, z: jax.Array) -> jax.Array:
+        return jax.random.categorical(key, z).astype(jnp.int32)
+
+    def log_prob(self, z: jax.Array, u: jax.Array) -> jax.Array:
+        return jnp.take(self.log_probs(z), u)
+
+    def entropy(self, z: jax.Array) -> jax.Array:
+        logp = self.log_probs(z)
+        return -jnp.sum(jnp.exp(logp) * logp)
+
+    def kl(self, z: jax.Array, z_ref: jax.Array) -> jax.Array:
+        """KL(π_z ‖ π_z_ref) = Σ_a π_z(a) (log π_z(a) − log π_z_ref(a))."""
+        logp, logq = self.log_probs(z), self.log_probs(z_ref)
+        return jnp.sum(jnp.exp(logp) * (logp - logq))
+
+    def squash(self, u: jax.Array) -> jax.Array:
+        """The environment's action: the index u itself."""
+        return u
+
+    def mode(self, z: jax.Array) -> jax.Array:
+        return jnp.argmax(z).astype(jnp.int32)
+
+
+def policy_for_space(space) -> TanhGaussian | Categorical:
+    """The policy family for a gymnasium action space: a `Categorical` over a `Discrete(n)` (start 0), a
+    `TanhGaussian` on a 1-D `Box`."""
+    import gymnasium as gym
+
+    if isinstance(space, gym.spaces.Discrete):
+        if int(space.start) != 0:
+            raise ValueError(f"a categorical policy acts 0 … n − 1; the space starts at {space.start}")
+        return Categorical(int(space.n))
+    if isinstance(space, gym.spaces.Box):
+        return TanhGaussian.for_box(space.low, space.high)
+    raise TypeError(f"no policy family for the action space {space}")

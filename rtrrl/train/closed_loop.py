@@ -3,24 +3,27 @@ or its samples (what on-policy fine-tuning executes)."""
 
 from __future__ import annotations
 
-from typing import Callable, Sequence
+from collections.abc import Callable, Sequence
 
 import equinox as eqx
 import jax
 import numpy as np
 
 from rtrrl.networks import RecurrentNet
-from rtrrl.policy import TanhGaussian
+from rtrrl.policy import Categorical, TanhGaussian
 from rtrrl.train.online import run_episodes
 
 
 @eqx.filter_jit
-def act(actor: RecurrentNet, encode: Callable | None, policy: TanhGaussian, sampled: bool, state, obs, reset, key):
-    """One step: (state, action, σ, next key), the action the mode m ⊙ tanh(μ) or a sample m ⊙ tanh(u),
-    u ~ N(μ, σ). Module-level, so that evaluating another model of the same architecture (e.g. every epoch
-    of behaviour cloning) compiles nothing new; `encode` is a model's bound method (a PyTree) or None."""
+def act(actor: RecurrentNet, encode: Callable | None, policy: TanhGaussian | Categorical, sampled: bool, state, obs,
+        reset, key):
+    """One step: (state, action, the family's diagnostics, next key), the action the mode (m ⊙ tanh(μ)) or a sample
+    (m ⊙ tanh(u), u ~ N(μ, σ)); for a categorical policy the argmax or a sampled index, and its diagnostics the
+    action probabilities instead of σ. Module-level, so that evaluating another model of the same architecture
+    (e.g. every epoch of behaviour cloning) compiles nothing new; `encode` is a model's bound method (a PyTree) or
+    None."""
     state, z = actor.step(state, obs if encode is None else encode(obs), reset)
-    _, sigma = policy.split(z)
+    sigma = policy.diagnostics(z)
     key, k = jax.random.split(key)
     action = policy.squash(policy.sample(k, z)) if sampled else policy.mode(z)
     return state, action, sigma, key
@@ -31,7 +34,8 @@ class PolicyDriver:
 
     metric_names, gamma = (), 1.0
 
-    def __init__(self, actor: RecurrentNet, policy: TanhGaussian, encode: Callable | None, key: jax.Array | None):
+    def __init__(self, actor: RecurrentNet, policy: TanhGaussian | Categorical, encode: Callable | None,
+                 key: jax.Array | None):
         self.actor, self.policy, self.encode = actor, policy, encode
         self.sampled, self.key = key is not None, jax.random.PRNGKey(0) if key is None else key
         self.sigmas = []
@@ -56,7 +60,7 @@ class PolicyDriver:
 def evaluate(
     env,
     actor: RecurrentNet,
-    policy: TanhGaussian,
+    policy: TanhGaussian | Categorical,
     seeds: Sequence[int | None],
     *,
     encode: Callable | None = None,
@@ -64,7 +68,8 @@ def evaluate(
     sample_key: jax.Array | None = None,
 ) -> list[dict]:
     """Per seed: {"seed", "return", "steps", "info": summed numeric info, "trace": [record(env, info) per step],
-    "sigma": mean σ per action dimension}. With `sample_key` the actions are sampled, else the mode.
+    "sigma": mean σ per action dimension (a categorical policy: its mean action probabilities)}. With `sample_key`
+    the actions are sampled, else the mode.
 
     A seed of None continues the environment where the last episode ended (LineTracking's next lap).
     """
@@ -74,8 +79,9 @@ def evaluate(
         results.append({"seed": seeds[i], "return": log.ret, "steps": log.steps, "info": log.info_sums,
                         "trace": log.trace, "sigma": summary["sigma"]})
 
-    run_episodes(env, PolicyDriver(actor, policy, encode, sample_key), lambda i: None if seeds[i] is None else int(seeds[i]),
-                 episodes=len(seeds), reset_after_last=False, summed_info=None, record=record, on_episode=done)
+    reset_seed = lambda i: None if seeds[i] is None else int(seeds[i])
+    run_episodes(env, PolicyDriver(actor, policy, encode, sample_key), reset_seed, episodes=len(seeds),
+                 reset_after_last=False, summed_info=None, record=record, on_episode=done)
     return results
 
 

@@ -64,7 +64,7 @@ class Flattener:
     sizes: tuple[int, int]
 
     @classmethod
-    def of(cls, tree: PyTree) -> "Flattener":
+    def of(cls, tree: PyTree) -> Flattener:
         arrays, treedef = jax.tree.flatten(tree)
         reals = [np.real(np.zeros((), a.dtype)).dtype for a in arrays if jnp.issubdtype(a.dtype, jnp.inexact)]
         dtype = np.dtype(jnp.result_type(*reals)) if reals else np.dtype(np.float32)

@@ -24,7 +24,7 @@ class GuardState(NamedTuple):
     restores: jax.Array  # int32
 
     @classmethod
-    def init(cls) -> "GuardState":
+    def init(cls) -> GuardState:
         zero = jnp.asarray(0, jnp.int32)
         return cls(zero, zero, zero)
 

@@ -36,7 +36,7 @@ class RecurrentNet(eqx.Module):
     def out_size(self) -> int:
         return self.readout.out_features
 
-    def project(self) -> "RecurrentNet":
+    def project(self) -> RecurrentNet:
         """Parameters back into their valid set (e.g. the CT-RNN's τ ≥ 1) after an update."""
         return eqx.tree_at(lambda n: n.cell, self, self.cell.project())
 
@@ -57,7 +57,7 @@ class RecurrentNet(eqx.Module):
         state, traces, y = self.cell.step_traced(state, traces, x, reset)
         return state, traces, self.readout(y)
 
-    def grads(self, state, traces, x, dz: jax.Array, feedback: jax.Array | None) -> "RecurrentNet":
+    def grads(self, state, traces, x, dz: jax.Array, feedback: jax.Array | None) -> RecurrentNet:
         """∂f/∂θ for dz = ∂f/∂z_t, at the state and traces of time t."""
         y = self.cell.output(state, x)
         d_readout, dy = jax.vjp(lambda r, y: r(y), self.readout, y)[1](dz)

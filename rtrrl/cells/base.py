@@ -80,7 +80,7 @@ class OnlineCell(eqx.Module):
         """Whether `grads` is the exact gradient (RTRL) or an approximation (RFLO)."""
         return True
 
-    def project(self) -> "OnlineCell":
+    def project(self) -> OnlineCell:
         """Map parameters back into their valid set after an update (identity unless overridden)."""
         return self
 

@@ -59,7 +59,7 @@ class CTRNN(OnlineCell):
     def exact(self) -> bool:
         return self.rule == "rtrl"
 
-    def project(self) -> "CTRNN":
+    def project(self) -> CTRNN:
         return eqx.tree_at(lambda c: c.tau, self, jnp.maximum(self.tau, 1.0))
 
     def init_state(self) -> jax.Array:

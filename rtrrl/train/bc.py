@@ -31,8 +31,8 @@ policy rests its pedals as the demonstrator did, instead of pressing them half t
 from __future__ import annotations
 
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Callable, Sequence
 
 import equinox as eqx
 import jax

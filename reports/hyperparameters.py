@@ -24,7 +24,8 @@ OBJECTIVE_WORDS = {"median": "median evaluation return (mode, tracks × seeds)",
 
 def read_studies(folder: Path = STUDIES) -> list[dict]:
     """The published sweep studies (their summary.json), each with the folder it is in as "folder"."""
-    return [json.loads(path.read_text()) | {"folder": str(path.parent)} for path in sorted(Path(folder).glob("*/summary.json"))]
+    return [json.loads(path.read_text()) | {"folder": str(path.parent)}
+            for path in sorted(Path(folder).glob("*/summary.json"))]
 
 
 def _relative(folder: str) -> str:
@@ -42,9 +43,10 @@ def _header(study: dict) -> str:
     overrides = "".join(f" `--set {item}`" for item in study.get("overrides", []))
     overrides += f", clones `{study['checkpoints']}`" if study.get("checkpoints") else ""
     busy = f", {study['busy_seconds'] / 3600:.1f} h with a trial running" if "busy_seconds" in study else ""
-    return (f"Study `{study['study']}` ({study['cell']}, profile `{study['profile'] or 'params.yaml'}`{overrides}; {states}; "
-            f"{study['wall_seconds'] / 3600:.1f} h from the first trial's start to the last one's end{busy}; "
-            f"files in `{_relative(study['folder'])}/`). Objective: {OBJECTIVE_WORDS[study.get('objective', 'median')]}.")
+    return (f"Study `{study['study']}` ({study['cell']}, profile `{study['profile'] or 'params.yaml'}`{overrides}; "
+            f"{states}; {study['wall_seconds'] / 3600:.1f} h from the first trial's start to the last one's end{busy}; "
+            f"files in `{_relative(study['folder'])}/`). "
+            f"Objective: {OBJECTIVE_WORDS[study.get('objective', 'median')]}.")
 
 
 def grid_lines(study: dict) -> list[str]:
@@ -64,12 +66,14 @@ def grid_lines(study: dict) -> list[str]:
 
 
 def replicate_lines(study: dict) -> list[str]:
-    """The study's best trials run again with other action noise (`experiments/studies/replicate.py`), where they were."""
+    """The study's best trials run again with other action noise (`experiments/studies/replicate.py`), where they
+    were."""
     table = Path(study["folder"]) / "replicates.md"
     if not table.exists():
         return []
-    return [f"The best trials again with other action noise (the same clones and tracks; `python experiments/studies/replicate.py "
-            f"--study-name {study['study']}`), each replicate's paired change (episodes that rose):", "",
+    return [f"The best trials again with other action noise (the same clones and tracks; "
+            f"`python experiments/studies/replicate.py --study-name {study['study']}`), "
+            f"each replicate's paired change (episodes that rose):", "",
             *table.read_text().splitlines(), ""]
 
 
@@ -114,7 +118,8 @@ def hyperparameter_lines(finetune, figures: Path, folder: Path = STUDIES) -> lis
         lines += [f"### {title}", ""]
         if not mine:
             lines += [f"No {kind} study published yet; the paper's values: "
-                      + "; ".join(f"{NAMES[k]} {v}" for k, v in (PAPER_GRID if kind == "grid" else PAPER_BAYES).items()),
+                      + "; ".join(f"{NAMES[k]} {v}"
+                                  for k, v in (PAPER_GRID if kind == "grid" else PAPER_BAYES).items()),
                       ""]
         for study in mine:
             lines += grid_lines(study) if render else bayes_lines(study, figures)

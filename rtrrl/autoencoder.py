@@ -3,7 +3,8 @@
 Encoder: frame (H, W, C) in [0, 1], standardised per frame → three stride-2 4×4 convolutions (ReLU, He
 scaling) → flatten → Linear → normalised across the latent → tanh → x ∈ (−1, 1)^D. Without the
 standardisation and normalisation the latent of CarRacing frames varied by < 1 % between frames at
-initialisation and behaviour cloning learned a constant action. Decoder: x → MLP → the frame average-pooled by `pool` (sigmoid output).
+initialisation and behaviour cloning learned a constant action. Decoder: x → MLP → the frame average-pooled
+by `pool` (sigmoid output).
 
 The decoder reconstructs a `pool`×-downsampled frame (24×24 for 96×96 with pool 4) with a small MLP
 instead of transposed convolutions at full resolution: the reconstruction term only has to shape the

@@ -10,5 +10,6 @@ def paired_change(before: list[float], after: list[float]) -> tuple[float, int]:
     order. Unlike the change of the medians, it does not depend on which episodes swap places in the ranking."""
     deltas = np.asarray(after, float) - np.asarray(before, float)
     if len(before) != len(after) or deltas.size == 0:
-        raise ValueError(f"paired_change needs the same, non-empty episodes before and after: {len(before)} vs {len(after)}")
+        raise ValueError("paired_change needs the same, non-empty episodes before and after: "
+                         f"{len(before)} vs {len(after)}")
     return float(np.median(deltas)), int(np.sum(deltas > 0))

@@ -52,7 +52,8 @@ def record_carracing(out: Path, episodes: int, frames: int, seed: int, renderer:
         track = DEMO_SEEDS[first_track + i]
         episode = record_episode(env, driver, track, frames)
         save_episode(Path(out) / f"episode_{i:03d}.npz", episode)
-        summary.append({"episode": i, "track_seed": track, "frames": len(episode), "return": float(episode.reward.sum())})
+        summary.append({"episode": i, "track_seed": track, "frames": len(episode),
+                        "return": float(episode.reward.sum())})
         tqdm.write(f"episode {i}: track {track}, {len(episode)} frames, standard return {summary[-1]['return']:.1f}")
     env.close()
     return summary

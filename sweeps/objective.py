@@ -18,8 +18,8 @@ its MLflow metric at once, so a killed trial's run keeps the laps it finished. E
 learns (from `first_learning_lap` on) reports its return as an intermediate value for pruning, at step
 `lap_step(seed, lap, draw)`: the (seed, draw, lap) is an instance with the same clone and action noise in every
 trial, so a pruner can compare trials lap by lap (paired; `sweeps/bayes.py`). The laps before it are the
-clone's, the same in every trial, so pruning on them is pruning on noise. A run that diverges (non-finite returns, or the agent's
-non-finite guard had to skip or restore) raises `Diverged`: the trial FAILS and the study goes on; ±inf is
+clone's, the same in every trial, so pruning on them is pruning on noise. A run that diverges (non-finite returns, or
+the agent's non-finite guard had to skip or restore) raises `Diverged`: the trial FAILS and the study goes on; ±inf is
 never returned as a result.
 """
 
@@ -136,7 +136,8 @@ def run_trial(trial: optuna.Trial, params: Params, values: dict, *, cell: str, s
                 on_lap = functools.partial(report_lap, trial, mlrun, seed, first_lap=first_learning_lap(p), draw=draw)
                 with tempfile.TemporaryDirectory() as folder:
                     try:
-                        run_finetune(p, TASKS[SWEPT_TASK], cell, seed, checkpoint=checkpoint_path(checkpoints, cell, seed),
+                        run_finetune(p, TASKS[SWEPT_TASK], cell, seed,
+                                     checkpoint=checkpoint_path(checkpoints, cell, seed),
                                      out=Path(folder), on_lap=on_lap, progress=False,
                                      noise_seed=seed + NOISE_DRAW_OFFSET * draw)
                     except FloatingPointError as err:  # a non-finite state is never checkpointed

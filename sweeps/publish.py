@@ -4,10 +4,10 @@ clones/}.
     python sweeps/publish.py --study-name bayes-lrcssm-capped_shaped      # also what every sweep does at its end
 
 summary.json holds what the report's hyperparameter tables need: the study's kind (grid or bayes), cell,
-profile, --set overrides, objective (sweeps/objective.py), checkpoints, the clones' evaluation returns per seed ("before", paired
-objective only), its trials (number, state, params, value, the seeds' evaluation returns, start and end), the wall
-time from the first trial's start to the last one's end, the best trial, and Optuna's parameter importances
-(fANOVA, over the completed trials). best.yaml is the best trial's parameters as a profile
+profile, --set overrides, objective (sweeps/objective.py), checkpoints, the clones' evaluation returns per seed
+("before", paired objective only), its trials (number, state, params, value, the seeds' evaluation returns, start and
+end), the wall time from the first trial's start to the last one's end, the best trial, and Optuna's parameter
+importances (fANOVA, over the completed trials). best.yaml is the best trial's parameters as a profile
 (`python experiments/profile.py sweeps/studies/STUDY/best.yaml`); importance.png is Optuna's importance plot;
 study.journal a copy of the study (Optuna's journal format, whatever storage the sweep used); clones/ the
 checkpoints its trials fine-tune, so that it resumes on any machine (`--checkpoints sweeps/studies/STUDY/clones`):
@@ -73,7 +73,8 @@ def summary(study, kind: str, cell: str, profile: str | None, space: dict) -> di
     done = [t for t in trials if t.datetime_start and t.datetime_complete]
     complete = [t for t in trials if t.state == TrialState.COMPLETE]
     best = max(complete, key=lambda t: t.value) if complete else None
-    wall = (max(t.datetime_complete for t in done) - min(t.datetime_start for t in done)).total_seconds() if done else 0.0
+    wall = ((max(t.datetime_complete for t in done) - min(t.datetime_start for t in done)).total_seconds()
+            if done else 0.0)
     states = {s.name: sum(t.state == s for t in trials) for s in TrialState if any(t.state == s for t in trials)}
     meta = study.user_attrs
     return {"study": study.study_name, "kind": kind, "cell": cell, "profile": profile, "space": space,
@@ -82,8 +83,9 @@ def summary(study, kind: str, cell: str, profile: str | None, space: dict) -> di
             "checkpoints": meta.get("checkpoints"), "clones": meta.get("clones", {}),
             "before": {key.removeprefix("before."): value for key, value in meta.items() if key.startswith("before.")},
             "states": states, "wall_seconds": wall,
-            "busy_seconds": busy_seconds((t.datetime_start, t.datetime_complete) for t in done  # a killed trial's end
-                                         if t.state in (TrialState.COMPLETE, TrialState.PRUNED)),  # is when it was found
+            # a killed trial's end is when it was found
+            "busy_seconds": busy_seconds((t.datetime_start, t.datetime_complete) for t in done
+                                         if t.state in (TrialState.COMPLETE, TrialState.PRUNED)),
             "best": None if best is None else trial_row(best),
             "importances": importances(study) if len(complete) >= 2 else {}, "trials": [trial_row(t) for t in trials]}
 
@@ -159,7 +161,8 @@ def finish(study, args):
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--study-name", required=True)
-    parser.add_argument("--storage", default=None, help="RDB URL or a .journal file; default: sweeps/results/STUDY.journal")
+    parser.add_argument("--storage", default=None,
+                        help="RDB URL or a .journal file; default: sweeps/results/STUDY.journal")
     parser.add_argument("--out", type=Path, default=None,
                         help="default: the study's folder in experiments/studies/archive/ (DATE_STUDY)")
     args = parser.parse_args(argv)

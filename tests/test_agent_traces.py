@@ -92,7 +92,8 @@ def test_eligibility_traces_equal_discounted_bptt_gradients(cell, options, rho):
             episode_start = t + 1
             continue
         seg = slice(episode_start, t + 1)
-        e_a, e_c = bptt_eligibility(agent, s.actor, s.critic, xs[seg], us[seg], c.lambda_actor, c.lambda_critic, c.gamma)
+        e_a, e_c = bptt_eligibility(agent, s.actor, s.critic, xs[seg], us[seg], c.lambda_actor, c.lambda_critic,
+                                    c.gamma)
         assert_trees_close(s.e_actor, e_a)
         assert_trees_close(s.e_critic, e_c)
 

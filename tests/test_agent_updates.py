@@ -130,7 +130,7 @@ def test_non_finite_steps_are_skipped_then_parameters_restored():
     s, _, _ = step(s, x, 1.0, F, F, x)  # one finite step: parameters move
     moved_actor = flat_params(s.actor)
     assert not np.allclose(moved_actor, good_actor)
-    for i in range(2):
+    for _ in range(2):
         s, a, m = step(s, x, jnp.nan, F, F, x)
         assert bool(m[STEP_METRICS.index("skipped")]) and not bool(m[STEP_METRICS.index("restored")])
         np.testing.assert_array_equal(flat_params(s.actor), moved_actor)  # the bad update was not applied
@@ -164,7 +164,8 @@ def test_a_non_finite_state_restarts_both_networks_with_the_parameters_unchanged
 def test_a_restore_restarts_the_networks_with_the_restored_parameters():
     agent, s = make(AgentConfig(**rates(1e-3, 1e-3), max_skips=2))
     good = s.critic
-    huge = eqx.tree_at(lambda n: n.readout.weight, good, jnp.full_like(good.readout.weight, 3e38))  # finite, overflows z
+    # finite, overflows z
+    huge = eqx.tree_at(lambda n: n.readout.weight, good, jnp.full_like(good.readout.weight, 3e38))
     s = s._replace(critic=huge)
     x = jnp.ones(3)
     step = jax.jit(agent.step)
@@ -212,9 +213,9 @@ def test_vmapped_agents_step_like_separate_agents_with_episode_ends_in_some():
             np.testing.assert_allclose(a_b[i], a, rtol=1e-5, atol=1e-6)
             np.testing.assert_allclose(m_b[i], m, rtol=1e-4, atol=1e-6)
     for i in range(3):
-        got = jax.tree.map(lambda b: b[i], stacked)
-        np.testing.assert_allclose(flat_params(batched.unpack(got).critic_rec), flat_params(single.unpack(separate[i]).critic_rec),
-                                   rtol=1e-5, atol=1e-6)
+        got = jax.tree.map(lambda b, i=i: b[i], stacked)
+        np.testing.assert_allclose(flat_params(batched.unpack(got).critic_rec),
+                                   flat_params(single.unpack(separate[i]).critic_rec), rtol=1e-5, atol=1e-6)
 
 
 def test_sigma_max_caps_the_behaviour_policy_that_samples_and_learns():

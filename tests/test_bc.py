@@ -30,7 +30,8 @@ def val_loss(model, demos, config):
     episodes = [(o, bc_targets(POLICY, a, config.action_margin)) for o, a in demos]
     _, (obs, u, starts) = windows(episodes, config.seq_len, config.val_fraction)
     states = recording_states(model, episodes, starts)
-    losses = [window_loss(model, POLICY, jnp.asarray(o), jnp.asarray(a), 0.0, jax.tree.map(lambda s: s[i], states))[0]
+    losses = [window_loss(model, POLICY, jnp.asarray(o), jnp.asarray(a), 0.0,
+                          jax.tree.map(lambda s, i=i: s[i], states))[0]
               for i, (o, a) in enumerate(zip(obs, u))]
     return float(np.mean(losses))
 
@@ -102,7 +103,8 @@ def test_censored_bc_rests_the_pedals_the_demonstrator_rested_in_the_sampled_pol
     censored = applied_samples(*fit_pedal_demos(("gas", "brake"))[:2])
     assert np.mean(plain[:, 2] > 0) > 0.3, np.mean(plain[:, 2] > 0)  # the failure that this option fixes
     assert np.mean(censored[:, 2] > 0) < 0.05, np.mean(censored[:, 2] > 0)
-    assert abs(censored[:, 1].mean() - demonstrated[:, 1].mean()) < 0.05, (censored[:, 1].mean(), demonstrated[:, 1].mean())
+    assert abs(censored[:, 1].mean() - demonstrated[:, 1].mean()) < 0.05, (
+        censored[:, 1].mean(), demonstrated[:, 1].mean())
 
 
 def test_censoring_only_the_brake_rests_it_and_keeps_the_gas_mode_at_the_demonstrated_mean():
@@ -133,7 +135,8 @@ def test_a_shifted_window_is_one_translation_of_all_its_frames():
     offsets = set()
     for k in range(12):
         out = np.asarray(shifted(jnp.asarray(obs), 2, jax.random.PRNGKey(k)))
-        hits = [(dy, dx) for dy in range(5) for dx in range(5) if np.array_equal(out, padded[:, dy:dy + 12, dx:dx + 10])]
+        hits = [(dy, dx) for dy in range(5) for dx in range(5)
+                if np.array_equal(out, padded[:, dy:dy + 12, dx:dx + 10])]
         assert hits, "every frame of the window moves by the same offset, within ± shift"
         offsets.add(hits[0])
     assert len(offsets) > 3

@@ -77,7 +77,8 @@ def test_reward_is_the_weighted_slack_sum_of_independently_computed_errors():
         previous_steer = info["steer"]
         expected = (cfg.q_distance * (cfg.slack_distance - seg_d[k]) + cfg.q_heading * (
             cfg.slack_heading - abs(wrap_angle(info["yaw"] - heading))) + cfg.q_steer_rate * (
-            cfg.slack_steer_rate - abs(steer_rate)) + cfg.q_speed * (cfg.slack_speed - abs(cfg.ref_speed - info["speed"])))
+            cfg.slack_steer_rate - abs(steer_rate)) + cfg.q_speed * (
+            cfg.slack_speed - abs(cfg.ref_speed - info["speed"])))
         assert info["distance"] == pytest.approx(seg_d[k], abs=1e-9)
         assert reward == pytest.approx(expected, abs=1e-6)
 
@@ -179,7 +180,8 @@ def test_dataset_files_round_trip_and_bad_files_name_the_file_and_field(tmp_path
     np.savez(bad, data=np.zeros((2, 64, 128), np.uint8), filtered_owp_mask=np.zeros((64, 128), bool))
     with pytest.raises(DemoFormatError, match=r"frame_0000005\.npz: field 'action' is missing"):
         load_frame(bad)
-    np.savez(bad, data=np.full((2, 64, 128), -1, np.int8), filtered_owp_mask=np.zeros((64, 128), bool), action=np.zeros(3))
+    np.savez(bad, data=np.full((2, 64, 128), -1, np.int8), filtered_owp_mask=np.zeros((64, 128), bool),
+             action=np.zeros(3))
     with pytest.raises(DemoFormatError, match=r"frame_0000005\.npz: field 'data' has values down to -1, expected ≥ 0"):
         load_frame(bad)
 

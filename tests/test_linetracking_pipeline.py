@@ -13,6 +13,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from experiments import demos as demos_cmd
+from experiments import evaluate as evaluate_cmd
+from experiments import pretrain as pretrain_cmd
 from rtrrl.checkpoint import load_model
 from rtrrl.data.mmdvs import load_dataset
 from rtrrl.logs.laps import segment_laps
@@ -20,9 +23,6 @@ from rtrrl.logs.reader import DamagedLogWarning, read_run_log
 
 ROOT = Path(__file__).resolve().parents[1]
 EXPERIMENTS = ROOT / "experiments"
-from experiments import demos as demos_cmd
-from experiments import evaluate as evaluate_cmd
-from experiments import pretrain as pretrain_cmd
 
 
 @pytest.mark.slow
@@ -38,16 +38,16 @@ def test_linetracking_demos_pretrain_evaluate_finetune_with_a_killed_run(tmp_pat
     assert json.loads((demos / "session_001" / "session.json").read_text())["driver"] == "wobbly"
 
     ckpt = tmp_path / "bc.eqx"
-    pretrain_cmd.main(["--all-cores", "--task", "linetracking", "--demos", str(demos), "--cell", "lrcssm", "--hidden", "8",
-                       "--latent", "8", "--epochs", "2", "--seq-len", "16", "--out", str(ckpt),
+    pretrain_cmd.main(["--all-cores", "--task", "linetracking", "--demos", str(demos), "--cell", "lrcssm",
+                       "--hidden", "8", "--latent", "8", "--epochs", "2", "--seq-len", "16", "--out", str(ckpt),
                        "--history", str(tmp_path / "history.json")])
     spec, model, _ = load_model(ckpt, expect={"cell": "lrcssm", "obs_shape": (64, 128, 2)})
     assert spec.obs_max == 1.0 and spec.action_scale == (1.0, 1.0, 1.0)
     assert all(np.isfinite(r["val_loss"]) for r in json.loads((tmp_path / "history.json").read_text()))
 
-    evaluate_cmd.main(["--all-cores", "--task", "linetracking", "--checkpoint", str(ckpt), "--out", str(tmp_path / "eval.json"),
-                       "--laps", "2", "--max-lap-steps", "60", "--log", str(tmp_path / "eval.mcap"),
-                       "--trajectories", str(tmp_path / "traj.npz")])
+    evaluate_cmd.main(["--all-cores", "--task", "linetracking", "--checkpoint", str(ckpt),
+                       "--out", str(tmp_path / "eval.json"), "--laps", "2", "--max-lap-steps", "60",
+                       "--log", str(tmp_path / "eval.mcap"), "--trajectories", str(tmp_path / "traj.npz")])
     ev = json.loads((tmp_path / "eval.json").read_text())
     assert [e["steps"] for e in ev["episodes"]] == [60, 60] and ev["episodes"][1]["seed"] is None
     assert np.load(tmp_path / "traj.npz")["episode_0"].shape == (60, 7)
@@ -94,4 +94,5 @@ def test_linetracking_demos_pretrain_evaluate_finetune_with_a_killed_run(tmp_pat
     table = subprocess.run([sys.executable, "-m", "rtrrl.logs.laps", str(run / "log.mcap")], env=env,
                            capture_output=True, text=True, check=True)
     header, columns = table.stdout.splitlines()[:2]  # the first pose's log time, then the table
-    assert header.startswith("times in s since the first pose") and columns.startswith("lap") and "damaged" in table.stderr
+    assert (header.startswith("times in s since the first pose") and columns.startswith("lap")
+            and "damaged" in table.stderr)

@@ -143,9 +143,11 @@ def corrupt_first_member(path):
      r"'data' has 65536 non-finite value\(s\), the first \(nan\) at index \(0, 0, 0\); expected finite numbers"),
     ("data", np.zeros((100, 256, 2), np.float32), r"'data' has shape \(100, 256, 2\), expected \(H, W, 2\) or "
                                                   r"\(2, H, W\) with H × W one of 64 × 128, 128 × 256, 256 × 512"),
-    ("data", np.zeros((128, 256, 2), np.complex64), r"'data' has dtype complex64, expected bool or integer or floating"),
+    ("data", np.zeros((128, 256, 2), np.complex64),
+     r"'data' has dtype complex64, expected bool or integer or floating"),
     ("filtered_owp_mask", np.ones((256, 128, 1), bool),
-     r"'filtered_owp_mask' has shape \(256, 128, 1\), expected a shape that broadcasts to field 'data''s \(128, 256, 2\)"),
+     r"'filtered_owp_mask' has shape \(256, 128, 1\), expected a shape that broadcasts to field "
+     r"'data''s \(128, 256, 2\)"),
     ("filtered_owp_mask", np.full((128, 256, 1), 0.5), r"'filtered_owp_mask' has values in \[0.5, 0.5\], expected 0/1"),
     ("action", np.array([np.nan, 0.5]), r"'action' has 1 non-finite value\(s\), the first \(nan\) at index \(0,\)"),
     ("action", np.array([30.0]), r"'action' has steer \(index 0\) = 30, expected \[-1, 1\]"),
@@ -212,7 +214,8 @@ def test_pretrain_stops_on_a_bad_demo_file_with_one_line_and_exit_code_1(tmp_pat
         corrupt_first_member(bad)
         field = "obs"
     with pytest.raises(SystemExit) as exit_:
-        pretrain_cmd.main(["--all-cores", "--task", task, "--demos", str(tmp_path), "--cell", "lru", "--out", str(tmp_path / "m.eqx")])
+        pretrain_cmd.main(["--all-cores", "--task", task, "--demos", str(tmp_path), "--cell", "lru",
+                           "--out", str(tmp_path / "m.eqx")])
     err = capsys.readouterr().err
     assert exit_.value.code == 1 and err.count("\n") == 1 and "Traceback" not in err
     assert re.fullmatch(rf"\S+: {re.escape(str(bad))}: field '{field}' [^\n]+\n", err), err  # prog: file: field …
@@ -222,8 +225,8 @@ def test_pretrain_stops_on_demonstrations_shorter_than_a_window_with_one_line(tm
     for t in range(6):
         real_frame(tmp_path / f"{t:06d}.npz", np.zeros((64, 128, 2), np.uint8), action=(0.0,))
     with pytest.raises(SystemExit) as exit_:
-        pretrain_cmd.main(["--all-cores", "--task", "linetracking", "--demos", str(tmp_path), "--cell", "lru", "--seq-len", "8",
-                           "--out", str(tmp_path / "m.eqx")])
+        pretrain_cmd.main(["--all-cores", "--task", "linetracking", "--demos", str(tmp_path), "--cell", "lru",
+                           "--seq-len", "8", "--out", str(tmp_path / "m.eqx")])
     err = capsys.readouterr().err
     assert exit_.value.code == 1 and err.count("\n") == 1 and "Traceback" not in err
     assert f"{tmp_path}: no training window of seq_len 8 frames: the longest of 1 demonstration(s) has 6 frames" in err

@@ -23,7 +23,8 @@ def stage_files(task, stage: str, model: str, kind: str | None) -> dict[str, lis
         return {"outs": [str(out.checkpoint(cell, seed))], "plots": [str(out.metrics("pretrain", cell, seed))]}
     if stage == "evaluate":
         folder = f"eval_{model}"
-        files = [out.run(folder, cell, seed, ".npz")] + ([out.run(folder, cell, seed, ".mcap")] if task.logs_mcap else [])
+        files = ([out.run(folder, cell, seed, ".npz")]
+                 + ([out.run(folder, cell, seed, ".mcap")] if task.logs_mcap else []))
         return {"outs": [str(f) for f in files], "metrics": [str(out.metrics(folder, cell, seed))]}
     stage = kind or stage
     return {"outs": [str(out.run(stage, cell, seed))], "metrics": [str(out.metrics(stage, cell, seed))]}
@@ -35,7 +36,7 @@ def listed(entries) -> list[str]:
 
 def expand(text: str, kind: str | None) -> str:
     for name, value in {**ITEM, "kind": kind}.items():
-        text = text.replace("${item.%s}" % name, str(value))
+        text = text.replace(f"${{item.{name}}}", str(value))
     return text
 
 
@@ -62,7 +63,8 @@ def test_dvc_yaml_lists_the_files_the_stages_write():
 
 
 def test_no_task_branch_outside_the_task_record():
-    branch = re.compile(r"""task(\.name)?\s*[!=]=|[!=]=\s*["'](carracing|linetracking)["']|if .*["'](carracing|linetracking)["']""")
+    branch = re.compile(r"""task(\.name)?\s*[!=]=|[!=]=\s*["'](carracing|linetracking)["']"""
+                        r"""|if .*["'](carracing|linetracking)["']""")
     offenders = []
     for folder in ("rtrrl", "experiments", "sweeps", "reports"):
         for path in sorted((ROOT / folder).rglob("*.py")):

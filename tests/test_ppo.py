@@ -26,7 +26,8 @@ def make_ppo(cell, length, **config):
     env = CueRecall(length=length)
     agent = Agent.create(2, env.action_space.low, env.action_space.high, cell=cell, hidden_size=16)
     ppo = PPO(agent.policy, PPOConfig(**config))
-    state = ppo.init(jax.random.PRNGKey(1), agent.new_actor(jax.random.PRNGKey(0)), agent.new_critic(jax.random.PRNGKey(2)))
+    state = ppo.init(jax.random.PRNGKey(1), agent.new_actor(jax.random.PRNGKey(0)),
+                     agent.new_critic(jax.random.PRNGKey(2)))
     return env, ppo, state
 
 

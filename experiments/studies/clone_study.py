@@ -147,7 +147,8 @@ def run_one(cell: str, seed: int, args: argparse.Namespace) -> dict:
 def summarise(runs: list[dict], cells: list[str]) -> tuple[dict, str]:
     """Per cell and policy (mode, sampled): the study's table as JSON and as Markdown."""
     summary, lines = {}, [
-        "| cell | policy | modified return | standard return | tracks finished per seed | off-road | speed | σ (steer, gas, brake) |",
+        "| cell | policy | modified return | standard return | tracks finished per seed | off-road | speed | "
+        "σ (steer, gas, brake) |",
         "|---|---|---|---|---|---|---|---|",
     ]
     for cell in cells:

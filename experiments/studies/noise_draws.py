@@ -1,6 +1,6 @@
 """Do noise draws of one recipe agree? Fine-tune each clone D times from the same start with other action noise
-(noise seed s + 100·d, the draws of experiments/studies/replicate.py and `finetune_study.py --noise-seed-offset`), then compare
-what the draws did to the weights and to the evaluation (the mode on the evaluation tracks):
+(noise seed s + 100·d, the draws of experiments/studies/replicate.py and `finetune_study.py --noise-seed-offset`),
+then compare what the draws did to the weights and to the evaluation (the mode on the evaluation tracks):
 
 - each draw's paired change (after − before per episode: the same clone on the same track);
 - the cosines between the draws' weight changes Δ_d = θ_d − θ_pre (≈ 0: the draws move the weights in unrelated
@@ -130,7 +130,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--cell", choices=sorted(CELLS), required=True)
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
     parser.add_argument("--draws", type=int, default=4, help="fine-tuning runs per clone (noise seeds s + 100·d)")
-    parser.add_argument("--checkpoints", type=Path, default=Path("experiments/studies/archive/2026-12-21_paper-like-clones/checkpoints"),
+    parser.add_argument("--checkpoints", type=Path,
+                        default=Path("experiments/studies/archive/2026-12-21_paper-like-clones/checkpoints"),
                         help="the clones, CELL_SEED.eqx")
     add_profile_argument(parser)
     parser.add_argument("--out", type=Path, required=True)

@@ -1,8 +1,10 @@
 """Does the modified reward prefer a slower car? Evaluate each checkpoint's mode with its gas scaled by c
 (a ← (steer, c·gas, brake), applied between the policy and the environment), per c and track.
 
-    python experiments/studies/pedal_scaling.py --checkpoints experiments/studies/archive/2026-12-21_paper-like-clones/checkpoints/*.eqx \\
-        --gas 0.5 0.75 1 1.25 --tracks 20000 10001 10002 10003 --out experiments/studies/archive/2026-12-21_pedal-scaling/val_loss_clones.json
+    python experiments/studies/pedal_scaling.py \\
+        --checkpoints experiments/studies/archive/2026-12-21_paper-like-clones/checkpoints/*.eqx \\
+        --gas 0.5 0.75 1 1.25 --tracks 20000 10001 10002 10003 \\
+        --out experiments/studies/archive/2026-12-21_pedal-scaling/val_loss_clones.json
 
 Fine-tuning follows the local slope of the return in the policy's parameters; a clone whose return rises as
 c falls below 1 is one for which "brake more, press less gas" is an improvement under this reward, so an
@@ -49,7 +51,8 @@ class GasScale(gym.ActionWrapper):
 def parse_args(argv=None):
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     add_params_arguments(parser)
-    parser.add_argument("--checkpoints", type=Path, nargs="+", required=True, help="pretrained or fine-tuned .eqx files")
+    parser.add_argument("--checkpoints", type=Path, nargs="+", required=True,
+                        help="pretrained or fine-tuned .eqx files")
     parser.add_argument("--gas", type=float, nargs="+", default=[0.5, 0.75, 1.0, 1.25], help="gas scales c (1: as is)")
     parser.add_argument("--out", type=Path, required=True, help="JSON with every episode")
     parser.add_argument("--jobs", type=int, default=2, help="checkpoints evaluated side by side, one core each")

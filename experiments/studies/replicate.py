@@ -75,12 +75,14 @@ def replicate(study, trial, offset: int, folder: Path, jobs: int) -> dict:
 
 def table_lines(rows: list[dict]) -> list[str]:
     draws = max((len(r["replicates"]) for r in rows), default=0)
-    lines = ["| trial | params | in the study | " + " | ".join(f"replicate {i + 1}" for i in range(draws)) + " | mean |",
+    lines = ["| trial | params | in the study | " + " | ".join(f"replicate {i + 1}" for i in range(draws))
+             + " | mean |",
              "|---|---|---|" + "---|" * draws + "---|"]
     for r in rows:
         cells = [f"{d['paired']:+.1f} ({d['episodes_improved']} of {d['episodes']}), noise +{d['noise_seed_offset']}"
                  if d["paired"] is not None else f"diverged, noise +{d['noise_seed_offset']}" for d in r["replicates"]]
-        params = ", ".join(f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}" for k, v in sorted(r["params"].items()))
+        params = ", ".join(f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}"
+                           for k, v in sorted(r["params"].items()))
         mean = "—" if r["mean"] is None else f"{r['mean']:+.1f}"
         lines.append(f"| {r['trial']} | {params} | {r['value']:+.1f} | " + " | ".join(cells) + f" | {mean} |")
     return lines
@@ -89,13 +91,16 @@ def table_lines(rows: list[dict]) -> list[str]:
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--study-name", required=True)
-    parser.add_argument("--storage", default=None, help="RDB URL or a .journal file; default: sweeps/results/STUDY.journal")
+    parser.add_argument("--storage", default=None,
+                        help="RDB URL or a .journal file; default: sweeps/results/STUDY.journal")
     parser.add_argument("--top", type=int, default=3, help="how many of the best completed trials")
     parser.add_argument("--draws", type=int, default=2, help="replicates per trial, noise seeds s + 100, s + 200, … "
                         "(after the study's own draws, sweeps/bayes.py --draws)")
-    parser.add_argument("--offsets", type=int, nargs="*", default=[], help="further noise seed offsets (0: the trial's own)")
+    parser.add_argument("--offsets", type=int, nargs="*", default=[],
+                        help="further noise seed offsets (0: the trial's own)")
     parser.add_argument("--jobs", type=int, default=2, help="finetune_study.py's (cell, seed) runs side by side")
-    parser.add_argument("--out", type=Path, default=None, help="default: the study's published folder (experiments/studies/archive/DATE_STUDY/)")
+    parser.add_argument("--out", type=Path, default=None,
+                        help="default: the study's published folder (experiments/studies/archive/DATE_STUDY/)")
     args = parser.parse_args(argv)
     study = optuna.load_study(study_name=args.study_name, storage=driver.storage(args.storage, args.study_name))
     if "kind" not in study.user_attrs:

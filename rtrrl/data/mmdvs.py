@@ -1,4 +1,5 @@
-"""LineTracking demonstrations in the file layout of the real MMDVS-LF dataset: one `.npz` per frame (docs/design.md § Tasks).
+"""LineTracking demonstrations in the file layout of the real MMDVS-LF dataset: one `.npz` per frame
+(docs/design.md § Tasks).
 
 **Reading** (`load_dataset`) accepts the real dataset's files as its code (CPS-TUWien/mmdvs,
 `training_scripts/`) reads them, and ours. A session is a folder of frame files in time order by file name

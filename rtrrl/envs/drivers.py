@@ -4,9 +4,10 @@ scripted expert measures how much return the modified reward leaves to gain.
 Both scripted drivers read the car's true pose (not the pixels) and steer by pure pursuit on the centreline
 keypoints with a look-ahead. The average human steers through a reaction delay with Ornstein–Uhlenbeck steering
 noise and holds a noisy, drifting target speed with proportional gas and brake pedals. It drives laps but
-wobbles, cuts corners and drives slowly — clearly below an expert. Measured with `python experiments/studies/scripted_drivers.py`
-(driver seed 0, 1000-frame episodes): standard returns 682–874 on tracks 0–3 (mean 785) and 709 / 711 / 896 on
-the evaluation tracks 10001–10003, speed ≈ 44, no lap inside 1000 frames; modified (k = 0.1) 443 / 464 / 652.
+wobbles, cuts corners and drives slowly — clearly below an expert. Measured with
+`python experiments/studies/scripted_drivers.py` (driver seed 0, 1000-frame episodes): standard returns 682–874
+on tracks 0–3 (mean 785) and 709 / 711 / 896 on the evaluation tracks 10001–10003, speed ≈ 44, no lap inside
+1000 frames; modified (k = 0.1) 443 / 464 / 652.
 The expert (`--driver expert`) has no noise and no delay, a shorter look-ahead, and slows for the curve it sees
 further ahead (target speed = max(v_min, v_top − c·|heading error to the far keypoint|)), with full gas: tuned
 by hand on 10001–10003, where it scores 789 / 808 / 853 modified (standard 894 / 906 / 927, speed 56–61).
@@ -138,7 +139,7 @@ def drive(env: gym.Env, driver, track: int, frames: int = 1000) -> dict:
     env.reset(seed=track)
     driver.reset(env)
     ret = standard = speed = 0.0
-    for frame in range(1, frames + 1):
+    for frame in range(1, frames + 1):  # noqa: B007 (the count is read after the loop)
         _, reward, terminated, truncated, info = env.step(driver(env))
         ret, standard = ret + reward, standard + info["reward_standard"]
         speed += car_speed(env)

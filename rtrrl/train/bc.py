@@ -134,7 +134,8 @@ def recording_states(model: BCModel, episodes: Sequence[tuple[np.ndarray, np.nda
     picked = []
     for e in np.unique(starts[:, 0]):  # `windows` lists the starts grouped by episode, in order
         frames = jnp.asarray(starts[starts[:, 0] == e, 1])
-        picked.append(jax.tree.map(lambda a: a[frames], states_before(model, jnp.asarray(episodes[e][0]))))
+        picked.append(jax.tree.map(lambda a, frames=frames: a[frames],
+                                   states_before(model, jnp.asarray(episodes[e][0]))))
     return jax.tree.map(lambda *leaves: jnp.concatenate(leaves), *picked)
 
 
@@ -177,9 +178,9 @@ def train_bc(
     """Fit `model` to demonstrations [(obs (T, ...), actions (T, A)), ...]; returns (model, per-epoch history).
 
     With `config.keep_best` the returned model is the one with the highest score among the scored epochs
-    (after epoch `select_from`, every `select_every` epochs, and the last; none if that is only the last): `score(model)` (e.g. a
-    closed-loop return on validation tracks), or without it −(validation loss). Scored rows carry "score";
-    the kept one has "best": True.
+    (after epoch `select_from`, every `select_every` epochs, and the last; none if that is only the last):
+    `score(model)` (e.g. a closed-loop return on validation tracks), or without it −(validation loss). Scored rows carry
+    "score"; the kept one has "best": True.
     """
     episodes = [(np.asarray(o), bc_targets(policy, a, config.action_margin, config.censor_low)) for o, a in episodes]
     (obs_tr, targets_tr, starts_tr), val = windows(episodes, config.seq_len, config.val_fraction)
@@ -192,7 +193,8 @@ def train_bc(
     opt_state = optimizer.init(eqx.filter(model, eqx.is_inexact_array))
 
     def batch_loss(m, obs, targets, state0):
-        losses, parts = jax.vmap(lambda o, t, s0: window_loss(m, policy, o, t, config.rec_weight, s0))(obs, targets, state0)
+        one_window = lambda o, t, s0: window_loss(m, policy, o, t, config.rec_weight, s0)
+        losses, parts = jax.vmap(one_window)(obs, targets, state0)
         return jnp.mean(losses), jax.tree.map(jnp.mean, parts)
 
     def start_states(m, starts):
@@ -223,9 +225,10 @@ def train_bc(
         train_losses = []
         for start in range(0, len(order), config.batch_size):
             idx = order[start : start + config.batch_size]
-            state0 = jax.tree.map(lambda a: a[idx], states_tr)
-            model, opt_state, loss, _ = train_step(model, opt_state, jnp.asarray(obs_tr[idx]), jnp.asarray(targets_tr[idx]),
-                                                   state0, jax.random.fold_in(k_shift, start))
+            state0 = jax.tree.map(lambda a, idx=idx: a[idx], states_tr)
+            model, opt_state, loss, _ = train_step(model, opt_state, jnp.asarray(obs_tr[idx]),
+                                                   jnp.asarray(targets_tr[idx]), state0,
+                                                   jax.random.fold_in(k_shift, start))
             train_losses.append(float(loss))
         row = {"epoch": epoch, "train_loss": float(np.mean(train_losses)), "time": time.time()}
         if val is not None:

@@ -139,7 +139,7 @@ def test_every_command_that_makes_a_carracing_takes_the_renderer_from_params_or_
     stock = replace(p, env=replace(p.env, renderer="stock"))
     assert type(TASKS["carracing"].make_env(p).unwrapped) is FastCarRacing
     assert type(TASKS["carracing"].make_env(stock).unwrapped) is CarRacing
-    assert type(TASKS["carracing"].selection(stock, (1,), 1)[0].unwrapped) is CarRacing
+    assert type(TASKS["carracing"].selection(stock)[0].unwrapped) is CarRacing
     for command, argv in ((demos, ["--out", "x"]), (pretrain, ["--demos", "d", "--out", "m", "--cell", "lru"]),
                           (evaluate, ["--checkpoint", "m", "--out", "e"]),
                           (finetune, ["--checkpoint", "m", "--out", "r"])):

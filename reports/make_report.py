@@ -302,7 +302,8 @@ def mcap_lap_tables(t: Section, seed: int) -> dict[str, list]:
             with warnings.catch_warnings(record=True) as caught:
                 warnings.simplefilter("always")
                 try:
-                    laps += [(log.name, lap, [str(w.message) for w in caught]) for lap in segment_laps(read_run_log(log))]
+                    laps += [(log.name, lap, [str(w.message) for w in caught])
+                             for lap in segment_laps(read_run_log(log))]
                 except RunLogError as err:  # e.g. damaged before its first pose: no lap to show
                     print(f"warning: {err}", file=sys.stderr)
         if laps:

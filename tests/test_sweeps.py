@@ -231,7 +231,8 @@ def test_missing_checkpoints_stop_the_sweep_before_any_worker_starts(tmp_path):
     (error,) = result.stderr.splitlines()  # the smoke profile pretrains other models than params.yaml's
     assert re.fullmatch(re.escape(
         f"error: checkpoint(s) missing: {folder}/lru_0.eqx; make them with: python experiments/profile.py smoke "
-        f"&& dvc repro pretrain@lru-0 (it writes {ROOT}/checkpoints/pretrain/), ") + r"≈ \d+ (s|min) on one core", error)
+        f"&& dvc repro pretrain@lru-0 (it writes {ROOT}/checkpoints/pretrain/), ") + r"≈ \d+ (s|min) on one core",
+        error)
     assert driver.make_checkpoints_command("lru", [0, 3], None, True) == "dvc repro pretrain@lru-0 pretrain@lru-3"
     # the first line says what the sweep runs on; so does the study's default name
     assert result.stdout.splitlines()[0] == (

@@ -2,7 +2,8 @@
 and the clone moved by the same per-leaf distance in random directions (rtrrl.perturb), on the evaluation
 episodes with the mode action.
 
-    python experiments/studies/random_directions.py --clone experiments/studies/archive/2026-12-15_clones-selected-by-driving/checkpoints/lrcssm_0.eqx \\
+    python experiments/studies/random_directions.py \\
+        --clone experiments/studies/archive/2026-12-15_clones-selected-by-driving/checkpoints/lrcssm_0.eqx \\
         --tuned runs/X/actor.eqx --directions 4 --out X.directions.json
 
 Prints one row per actor (returns per episode, median, mean speed). If the random rows stay at the clone's
@@ -69,7 +70,8 @@ def main(argv=None):
     for name, episodes in rows.items():
         returns = [e["return"] for e in episodes]
         speed = np.mean([e["mean_speed"] for e in episodes]) if "mean_speed" in episodes[0] else float("nan")
-        print(f"{name:>11}: {', '.join(f'{r:.0f}' for r in returns)} (median {np.median(returns):.0f}; speed {speed:.0f})")
+        shown = ", ".join(f"{r:.0f}" for r in returns)
+        print(f"{name:>11}: {shown} (median {np.median(returns):.0f}; speed {speed:.0f})")
 
 
 if __name__ == "__main__":

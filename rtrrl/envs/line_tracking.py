@@ -1,8 +1,9 @@
-"""LineTracking: a simulated 1:10 RoboRacer following a taped line, seen through an event camera (docs/design.md § Tasks).
+"""LineTracking: a simulated 1:10 RoboRacer following a taped line, seen through an event camera (docs/design.md
+§ Tasks).
 
 World: a floor (1 cm/px texture: speckle noise, a smooth lighting gradient) with a closed line of dark tape
-(`LAYOUTS`, arc length ≈ 14 m, curvature radius ≥ 1.4 m, above the car's 1.24 m turning radius). Car: kinematic bicycle at
-the rear axle, 100 Hz,
+(`LAYOUTS`, arc length ≈ 14 m, curvature radius ≥ 1.4 m, above the car's 1.24 m turning radius). Car: kinematic
+bicycle at the rear axle, 100 Hz,
 
     x += v cos ψ dt,   y += v sin ψ dt,   ψ += (v / L) tan δ dt,   L = 0.33 m,
     δ → δ_cmd = a_steer · δ_max with a first-order lag (δ_max = 0.26 rad: 0.1 rad ≈ 19 % of the range),
@@ -16,10 +17,12 @@ Observation: the `EventCamera`'s event frame (64, 128, 2) uint8 (ON, OFF channel
 Reward r = Σ_m Q_m (slack_m − |ref_m − actual_m|) over m ∈ {distance to the line (m), heading difference
 (rad), steering rate (rad/s)} — the paper's three — and speed (m/s, ref = `ref_speed`). Without the speed
 term (q_speed = 0) the best policy stands still on the line, collecting the slack every step: fine-tuned
-CT-RNNs learned exactly that within 4 laps (measured), so the speed term is on by default. A lap is a crossing of the start/finish segment in the driving direction (`LapCounter`); a lap
-is an episode, and the next episode continues driving from where the car is (reset with a seed starts again
-at the start line). An operator intervention puts the car back on the nearest line point, aligned with the
-line and at rest, whenever it is more than `d_max` off the line; it is counted and flagged in `info`.
+CT-RNNs learned exactly that within 4 laps (measured), so the speed term is on by default. A lap is a crossing of
+the start/finish segment in the driving direction (`LapCounter`); a lap is an episode, and the next episode
+continues driving from where the car is (reset with a seed starts again at the start line). An operator
+intervention puts the car back on the nearest line point, aligned with the line and at rest, whenever it is more
+than `d_max` off the line; it is counted and flagged in `info`. `get_state`/`set_state` save and restore what
+changes as the car drives (a resumed fine-tuning run goes on where its last lap ended).
 """
 
 from __future__ import annotations

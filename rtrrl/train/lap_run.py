@@ -23,9 +23,10 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Protocol
+from typing import Protocol
 
 import equinox as eqx
 import gymnasium as gym
@@ -268,6 +269,7 @@ def run_laps(
     return run.finish(spec, model, driver.actor, {"stage": algorithm.stage, "seed": seed})
 
 
-def rtrrl_finetune(env: gym.Env, spec: ModelSpec, model: BCModel, config: AgentConfig, folder: Path, **laps) -> list[dict]:
+def rtrrl_finetune(env: gym.Env, spec: ModelSpec, model: BCModel, config: AgentConfig, folder: Path,
+                   **laps) -> list[dict]:
     """RTRRL lap by lap: `run_laps` with `RTRRL(config)`."""
     return run_laps(env, spec, model, RTRRL(config), folder, **laps)

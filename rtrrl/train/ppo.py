@@ -1,5 +1,6 @@
-"""Recurrent PPO fine-tuning, the baseline to RTRRL (docs/design.md § The PPO baseline): the same pretrained actor (encoder frozen),
-a fresh recurrent critic of the same cell, one rollout per lap, then `epochs` passes of clipped-ratio updates.
+"""Recurrent PPO fine-tuning, the baseline to RTRRL (docs/design.md § The PPO baseline): the same pretrained actor
+(encoder frozen), a fresh recurrent critic of the same cell, one rollout per lap, then `epochs` passes of clipped-ratio
+updates.
 
 Per lap of T steps the rollout stores the encoded inputs x_t, the pre-squash samples u_t, log π_old(u_t),
 v̂_old(x_≤t), rewards, and both networks' recurrent states every `chunk` steps. Advantages are GAE(γ, λ),
@@ -19,8 +20,8 @@ update whose loss or gradient is not finite is skipped and counted.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
-from typing import Callable
 
 import equinox as eqx
 import jax
@@ -63,7 +64,7 @@ class PPOConfig(PPOParams):
             raise ValueError("epochs, chunk and minibatch must be ≥ 1")
 
     @classmethod
-    def of(cls, finetune: FinetuneConfig, ppo: PPOParams) -> "PPOConfig":
+    def of(cls, finetune: FinetuneConfig, ppo: PPOParams) -> PPOConfig:
         """The pipeline's PPO: params' `ppo` section with `finetune`'s shared values."""
         f = finetune
         if f.noise_correlation > 0.0:
@@ -222,7 +223,7 @@ class PPO:
             for begin in range(0, n, c.minibatch):
                 idx = order[begin : begin + c.minibatch]
                 idx = np.concatenate([idx, np.full(c.minibatch - len(idx), n)])  # pad with the empty chunk
-                s, metrics = self._update(s, jax.tree.map(lambda a: a[idx], chunks))
+                s, metrics = self._update(s, jax.tree.map(lambda a, idx=idx: a[idx], chunks))
                 logs.append(metrics)
         means = {f"mean_{k}": float(np.mean([float(m[k]) for m in logs])) for k in logs[0]}
         return s, means
@@ -236,7 +237,7 @@ class PPOLearner:
 
     metric_names, gamma = (), 1.0
 
-    def __init__(self, ppo: "PPO", state: PPOState, learn: bool = True):
+    def __init__(self, ppo: PPO, state: PPOState, learn: bool = True):
         self.ppo, self.state, self.learn = ppo, state, learn
 
     @property
@@ -273,7 +274,8 @@ class PPOLearner:
         self.steps["reward"].append(reward)
         if not (terminated or truncated):
             return self._act(obs), None
-        self.bootstrap = 0.0 if terminated else float(self.ppo._value(self.state.critic, self.states[1], np.asarray(obs)))
+        self.bootstrap = (0.0 if terminated
+                          else float(self.ppo._value(self.state.critic, self.states[1], np.asarray(obs))))
         return None, None
 
     @property

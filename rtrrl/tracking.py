@@ -4,8 +4,8 @@ The experiment says it is a model-training one (tag `mlflow.experimentKind` = cu
 3's UI opens it on its runs table, not on its GenAI traces view. A child run's name says its stage
 (`finetune/lru-0`, `sweep:STUDY/trial-3`). A parent run is RUNNING while one of its children runs and ends when its
 last child ends (`refresh_parent`), with the children's summary: per metric, the median over its finished children of
-each one's last value, and the numbers of children finished and failed; of several children of one name (a rerun
-after a kill) only the latest counts.
+each one's last value, and the numbers of children finished, failed and stopped (a pruned trial); of several
+children of one name (a rerun after a kill) only the latest counts.
 
 The tracking URI is `MLFLOW_TRACKING_URI` if set, else SQLite at the repository root (`mlflow.db`), with
 artifacts under `mlartifacts/` there (absolute paths, fixed when the experiment is created). The database
@@ -175,7 +175,8 @@ def parent_run(stage: str, group: str) -> str:
 
 def refresh_parent(parent: str, client=None) -> None:
     """The parent run `parent` after a change of its children (see the module docstring): RUNNING while one runs,
-    else FINISHED (FAILED when none finished) and ended when the last one ended, with their summary metrics."""
+    else FINISHED (FAILED when none finished, or there is none) and ended when the last one ended, with their summary
+    metrics."""
     from mlflow.entities import Metric
 
     client = client or _client()
@@ -189,7 +190,8 @@ def refresh_parent(parent: str, client=None) -> None:
         runs = list(latest.values())
         finished = [r for r in runs if r.info.status == "FINISHED"]
         now = int(time.time() * 1000)
-        summary = {"children_finished": len(finished), "children_failed": sum(r.info.status == "FAILED" for r in runs)}
+        summary = {"children_finished": len(finished), "children_failed": sum(r.info.status == "FAILED" for r in runs),
+                   "children_stopped": sum(r.info.status == "KILLED" for r in runs)}
         for key in sorted({k for r in finished for k in r.data.metrics} - set(summary)):
             values = sorted(r.data.metrics[key] for r in finished if key in r.data.metrics)
             mid = len(values) // 2
@@ -197,11 +199,11 @@ def refresh_parent(parent: str, client=None) -> None:
         metrics = [Metric(k, float(v), now, 0) for k, v in summary.items()]
         for i in range(0, len(metrics), 1000):
             client.log_batch(parent, metrics=metrics[i : i + 1000])
-        if any(r.info.status == "RUNNING" for r in runs) or not runs:
+        if any(r.info.status == "RUNNING" for r in runs):
             client.update_run(parent, status="RUNNING")
-        else:
+        else:  # no child at all (a sweep stopped before its first trial logged): FAILED, ended now
             client.set_terminated(parent, "FINISHED" if finished else "FAILED",
-                                  end_time=max(r.info.end_time or now for r in runs))
+                                  end_time=max((r.info.end_time or now for r in runs), default=now))
 
 
 def fail_children(stage: str, group: str, **tags) -> int:
@@ -220,9 +222,11 @@ def fail_children(stage: str, group: str, **tags) -> int:
 
 
 @contextmanager
-def child_run(stage: str, group: str, name: str, params: dict | None = None, tags: dict | None = None):
-    """A child run `STAGE/NAME` under the stage's parent; FAILED if the body raises (an interrupt too), FINISHED
-    otherwise; the parent follows (`refresh_parent`)."""
+def child_run(stage: str, group: str, name: str, params: dict | None = None, tags: dict | None = None,
+              stopped_by: tuple[type[BaseException], ...] = ()):
+    """A child run `STAGE/NAME` under the stage's parent; KILLED if the body raises one of `stopped_by` (a pruned
+    sweep trial), FAILED if it raises anything else (an interrupt too), FINISHED otherwise; the parent follows
+    (`refresh_parent`)."""
     client = _client()
     parent = parent_run(stage, group)
     experiment = ensure_experiment()
@@ -238,6 +242,9 @@ def child_run(stage: str, group: str, name: str, params: dict | None = None, tag
     try:
         yield run
         status = "FINISHED"
+    except stopped_by:
+        status = "KILLED"
+        raise
     finally:
         run.flush()
         client.set_terminated(run.run_id, status)

@@ -33,6 +33,7 @@ import re
 import signal
 import socket
 import sys
+import threading
 import warnings
 from pathlib import Path
 
@@ -117,9 +118,9 @@ def make_checkpoints_command(cell: str, seeds: list[int], profile: str | None, s
     return repro if same_pretraining else f"python experiments/profile.py {profile} && {repro}"
 
 
-def profile_of(args, params) -> str:
+def profile_of(args, params, overrides: bool = True) -> str:
     """What the sweep runs on: the profile params.yaml (--params) holds, with --profile's on top ("paper",
-    "smoke", "paper+capped_shaped", "smoke, edited")."""
+    "smoke", "paper+capped_shaped", "smoke, edited"), and " with --set" when `overrides` and --set is given."""
     from experiments.profiles import profile_label
     from rtrrl.config import ConfigError, load_params
 
@@ -127,12 +128,13 @@ def profile_of(args, params) -> str:
         base = profile_label(args.params, load_params(args.params))
     except ConfigError:
         base = Path(args.params).name
-    return base + (f"+{Path(args.profile).stem}" if args.profile else "") + (" with --set" if args.overrides else "")
+    return (base + (f"+{Path(args.profile).stem}" if args.profile else "")
+            + (" with --set" if overrides and args.overrides else ""))
 
 
 def default_study_name(kind: str, args, params) -> str:
     """KIND-CELL-PROFILE-NSTEPS, e.g. bayes-lru-smoke-40steps: a study on other settings has another name."""
-    profile = re.sub(r"[^A-Za-z0-9_.+-]+", "-", profile_of(args, params)).strip("-")
+    profile = re.sub(r"[^A-Za-z0-9_.+-]+", "-", profile_of(args, params, overrides=False)).strip("-")
     return f"{kind}-{args.cell}-{profile}-{params.env.lap_steps}steps"
 
 
@@ -220,13 +222,53 @@ class _NoInterruptTraceback(logging.Filter):
                     record.getMessage())
 
 
+#: Set once this process has taken a SIGINT as the KeyboardInterrupt it acts on (`interruptible`).
+_RECEIVED = threading.Event()
+
+
+def interruptible():
+    """Make a SIGINT reach this process's code as a KeyboardInterrupt, even where the first one is swallowed: a
+    KeyboardInterrupt raised inside a garbage-collector callback (JAX's `_xla_gc_callback`) is printed as "Exception
+    ignored" and lost (measured: the worker slept on until it was killed). Until the code has received it
+    (`received`), the interrupt is raised again every second; afterwards further SIGINTs are ignored, so that the
+    clean-up (failing the trial, ending its MLflow run) is not cut short."""
+    _RECEIVED.clear()
+    asked = threading.Event()
+
+    def on_sigint(signum, frame):
+        if _RECEIVED.is_set():
+            return
+        asked.set()
+        raise KeyboardInterrupt
+
+    def insist():
+        asked.wait()
+        while not _RECEIVED.wait(1.0):  # a real signal to the main thread, so that a blocking call returns too
+            signal.pthread_kill(threading.main_thread().ident, signal.SIGINT)
+
+    def unraisable(hook_args, default=sys.unraisablehook):
+        if not isinstance(hook_args.exc_value, KeyboardInterrupt):  # a swallowed interrupt is raised again: no print
+            default(hook_args)
+
+    signal.signal(signal.SIGINT, on_sigint)
+    sys.unraisablehook = unraisable
+    threading.Thread(target=insist, daemon=True, name="interrupt-until-received").start()
+
+
+def received():
+    """This process acts on its SIGINT now (see `interruptible`)."""
+    _RECEIVED.set()
+
+
 def _worker_main(worker, args, index: int, n_trials: int):
     """A worker process: `worker(args, index, n_trials)`; a SIGINT ends it with `INTERRUPTED_EXIT`, without a
     traceback (its trial is failed by Optuna and marked `INTERRUPTED` by `optimize`)."""
     logging.getLogger("optuna.study._optimize").addFilter(_NoInterruptTraceback())
+    interruptible()
     try:
         worker(args, index, n_trials)
     except KeyboardInterrupt:
+        received()
         sys.exit(INTERRUPTED_EXIT)
 
 
@@ -247,10 +289,10 @@ def stop(procs):
             proc.join()
 
 
-def run_round(worker, args, remaining: int) -> list[int]:
+def run_round(worker, args, remaining: int, on_interrupt=None) -> list[int]:
     """Run `worker(args, index, n_trials)` in `args.workers` spawned processes (one process even for one
     share, so that a killed worker leaves the driver alive); their exit codes (negative: killed by that signal).
-    A SIGINT stops the workers (`stop`) and is raised again."""
+    A SIGINT calls `on_interrupt()`, stops the workers (`stop`) and is raised again."""
     shares = [n for n in split(remaining, max(args.workers, 1)) if n > 0]
     ctx = mp.get_context("spawn")
     procs = [ctx.Process(target=_worker_main, args=(worker, args, i, n)) for i, n in enumerate(shares)]
@@ -260,7 +302,9 @@ def run_round(worker, args, remaining: int) -> list[int]:
         for proc in procs:
             proc.join()
     except KeyboardInterrupt:
-        signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C must not cut the clean-up short
+        received()  # further SIGINTs (a second Ctrl-C) must not cut the clean-up short
+        if on_interrupt is not None:
+            on_interrupt()
         stop(procs)
         raise
     return [proc.exitcode for proc in procs]
@@ -274,9 +318,15 @@ def run_workers(worker, args, open_study, remaining):
 
     ensure_experiment()  # the database and the experiment exist before parallel writers start
     parent = parent_run(f"sweep:{args.study_name}", group_of(args.study_name))
+    running: set[int] = set()  # the trials that ran when a SIGINT came
+
+    def note_running():
+        running.update(t.number for t in open_study(args).get_trials(deepcopy=False, states=(TrialState.RUNNING,)))
+
+    interruptible()
     try:
         while (left := remaining(open_study(args))) > 0:
-            codes = run_round(worker, args, left)
+            codes = run_round(worker, args, left, on_interrupt=note_running)
             if any(code == INTERRUPTED_EXIT for code in codes):  # a SIGINT that reached the workers only
                 raise KeyboardInterrupt
             if any(code > 0 for code in codes):
@@ -287,15 +337,17 @@ def run_workers(worker, args, open_study, remaining):
                   "rest", flush=True)
             fail_dead_workers(open_study(args), args)
     except KeyboardInterrupt:
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
-        interrupted(open_study(args), args)
+        received()
+        interrupted(open_study(args), args, running)
     finally:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
         refresh_parent(parent)
 
 
-def interrupted(study, args):
-    """The end of an interrupted sweep: its stopped trials failed and queued again; one line; exit code 130."""
-    failed = fail_dead_workers(study, args, quiet=True)
+def interrupted(study, args, running=()):
+    """The end of an interrupted sweep: the trials it stopped (`running` when the SIGINT came, and those their
+    workers marked `INTERRUPTED`) failed, with their MLflow runs, and queued again; one line; exit code 130."""
+    failed = fail_dead_workers(study, args, quiet=True, stopped=set(running))
     which = f"trial(s) {', '.join(map(str, failed))} failed and queued again" if failed else "no trial was running"
     print(f"[{study.study_name}] interrupted: {which}; {finished_trials(study)} trials finished. Run the same command "
           "to go on.", flush=True)
@@ -304,14 +356,16 @@ def interrupted(study, args):
 
 def optimize(study, objective, n_trials: int, catch=()):
     """`study.optimize`, each trial first recording its worker (`worker_record`); a trial that a SIGINT stops is
-    marked `INTERRUPTED` (Optuna fails it) and the interrupt goes on up."""
+    marked `INTERRUPTED` (with its number: a retry inherits its user attributes; Optuna fails it) and the interrupt
+    goes on up."""
 
     def recorded(trial):
         trial.set_user_attr(WORKER, worker_record(trial.number))
         try:
             return objective(trial)
         except KeyboardInterrupt:
-            trial.set_user_attr(INTERRUPTED, True)
+            received()
+            trial.set_user_attr(INTERRUPTED, trial.number)
             raise
 
     study.optimize(recorded, n_trials=n_trials, catch=catch, callbacks=[print_trial])
@@ -339,17 +393,24 @@ def worker_alive(record: dict | None, trial_number: int) -> bool:
     return True
 
 
-def fail_dead_workers(study, args=None, quiet: bool = False) -> list[int]:
+def fail_dead_workers(study, args=None, quiet: bool = False, stopped: set[int] = frozenset()) -> list[int]:
     """Fail the RUNNING trials whose worker is gone, and the MLflow runs of those trials (`args`: the sweep's), and
-    queue each again (RETRY); so also the trials that a SIGINT stopped (failed by Optuna, `INTERRUPTED`). Returns
-    their numbers."""
+    queue each again (RETRY); so also the trials that a SIGINT stopped: marked `INTERRUPTED` by their worker, or
+    in `stopped` (failed by Optuna, by whatever the interrupt raised, or still RUNNING). Returns their numbers."""
     trials = study.get_trials(deepcopy=False)
     replaced = {n for trial in trials for n in RETRY.retry_history(trial)}
     done = []
     for trial in trials:
         record = trial.user_attrs.get(WORKER)
-        stopped = trial.state == TrialState.FAIL and trial.user_attrs.get(INTERRUPTED) and trial.number not in replaced
-        if not stopped:
+        if trial.number in stopped and trial.state == TrialState.RUNNING:
+            try:
+                study.tell(trial.number, state=TrialState.FAIL)
+            except (ValueError, UpdateFinishedTrialError):
+                pass
+            trial = study.get_trials(deepcopy=False)[trial.number]
+        was_stopped = trial.number in stopped or trial.user_attrs.get(INTERRUPTED) == trial.number
+        stopped_now = trial.state == TrialState.FAIL and was_stopped and trial.number not in replaced
+        if not stopped_now:
             if trial.state != TrialState.RUNNING or worker_alive(record, trial.number):
                 continue
             try:
@@ -367,7 +428,7 @@ def fail_dead_workers(study, args=None, quiet: bool = False) -> list[int]:
         done.append(trial.number)
         if quiet:
             continue
-        why = "interrupted" if stopped else f"its worker (pid {record['pid']} on {record['host']}) is gone"
+        why = "interrupted" if stopped_now else f"its worker (pid {record['pid']} on {record['host']}) is gone"
         print(f"[{study.study_name}] trial {trial.number}: FAIL, {why}; {again}", flush=True)
     return done
 

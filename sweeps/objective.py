@@ -129,7 +129,7 @@ def run_trial(trial: optuna.Trial, params: Params, values: dict, *, cell: str, s
               if objective == "paired" else None)
     returns: dict[str, list[float]] = {}
     with child_run(f"sweep:{trial.study.study_name}", group, f"trial-{trial.number}", flatten({"finetune": values}),
-                   {"cell": cell, "trial": trial.number}) as mlrun:
+                   {"cell": cell, "trial": trial.number}, stopped_by=(optuna.TrialPruned,)) as mlrun:
         for seed in seeds:
             for draw in range(draws):
                 key = draw_key(seed, draw)

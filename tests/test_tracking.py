@@ -137,8 +137,14 @@ def test_the_experiment_opens_on_its_runs_and_a_parent_ends_with_its_children_an
     assert store.get_run(killed).info.status == "RUNNING"
     with tracking.child_run("summary", "summary-group", "lru-2") as rerun:  # ... and the rerun that replaced it
         rerun.log_metrics({"return": 40.0})
+    stopped = tracking.child_run("summary", "summary-group", "lru-3", stopped_by=(KeyError,))
+    with pytest.raises(KeyError), stopped as cut:
+        cut.log_metrics({"return": -99.0})
+        raise KeyError("pruned")  # a stopped run (a pruned trial) is KILLED and left out of the medians
+    assert store.get_run(cut.run_id).info.status == "KILLED"
     parent = store.get_run(parent.info.run_id)
     assert [store.get_run(r.run_id).info.run_name for r in (first, second, rerun)] == [
         "summary/lru-0", "summary/lru-1", "summary/lru-2"]
-    assert parent.info.status == "FINISHED" and parent.info.end_time == store.get_run(rerun.run_id).info.end_time
-    assert parent.data.metrics == {"return": 20.0, "steps": 5.0, "children_finished": 3, "children_failed": 0}
+    assert parent.info.status == "FINISHED" and parent.info.end_time == store.get_run(cut.run_id).info.end_time
+    assert parent.data.metrics == {"return": 20.0, "steps": 5.0, "children_finished": 3, "children_failed": 0,
+                                   "children_stopped": 1}

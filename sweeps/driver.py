@@ -16,9 +16,9 @@ run of a trial whose worker was killed is failed with it.
 A sweep says first what it runs on (`describe_line`): the study, the profile that params.yaml holds (and
 --profile's on top), the steps per lap and the laps per trial; the default study name says the profile and the steps
 per lap too (bayes-lru-smoke-40steps), so that studies on other settings never mix. SIGINT (Ctrl-C, or `kill -INT`
-of the sweep) stops it cleanly: the workers are interrupted (then killed after `STOP_GRACE_S`), their running trials
-and MLflow runs are failed and the trials queued again, and the sweep ends with one line and exit code 130;
-rerunning the same command goes on.
+of the sweep) stops it cleanly: the workers stop their trials at the next lap (killed if that takes more than
+`STOP_GRACE_S`), the running trials and their MLflow runs are failed and the trials queued again, and the sweep ends
+with one line and exit code 130; rerunning the same command goes on.
 """
 
 from __future__ import annotations
@@ -59,7 +59,7 @@ HEARTBEAT_INTERVAL, GRACE_PERIOD = 60, 180
 RETRY = optuna.storages.RetryHeartbeatStaleTrialCallback(max_retry=MAX_RETRY)
 INTERRUPTED = "interrupted"  # user attribute of a trial that a SIGINT stopped
 INTERRUPTED_EXIT = 130  # the exit code of an interrupted worker, and of the sweep (128 + SIGINT)
-STOP_GRACE_S = 30  # after a SIGINT, a worker that has not ended by then is killed
+STOP_GRACE_S = 60  # after a SIGINT, a worker that has not ended by then (its lap did not) is killed
 
 
 def parser(description: str) -> argparse.ArgumentParser:
@@ -227,11 +227,11 @@ _RECEIVED = threading.Event()
 
 
 def interruptible():
-    """Make a SIGINT reach this process's code as a KeyboardInterrupt, even where the first one is swallowed: a
-    KeyboardInterrupt raised inside a garbage-collector callback (JAX's `_xla_gc_callback`) is printed as "Exception
-    ignored" and lost (measured: the worker slept on until it was killed). Until the code has received it
+    """The sweep's own process: make a SIGINT reach its code as a KeyboardInterrupt, even where the first one is
+    swallowed: a KeyboardInterrupt raised inside a garbage-collector callback (JAX's `_xla_gc_callback`) is printed as
+    "Exception ignored" and lost (measured: a process slept on until it was killed). Until the code has received it
     (`received`), the interrupt is raised again every second; afterwards further SIGINTs are ignored, so that the
-    clean-up (failing the trial, ending its MLflow run) is not cut short."""
+    clean-up (failing the trials, ending their MLflow runs) is not cut short."""
     _RECEIVED.clear()
     asked = threading.Event()
 
@@ -261,14 +261,17 @@ def received():
 
 
 def _worker_main(worker, args, index: int, n_trials: int):
-    """A worker process: `worker(args, index, n_trials)`; a SIGINT ends it with `INTERRUPTED_EXIT`, without a
-    traceback (its trial is failed by Optuna and marked `INTERRUPTED` by `optimize`)."""
+    """A worker process: `worker(args, index, n_trials)`. A SIGINT only asks it to stop (`sweeps.stop.STOP`): the
+    trial stops at its next lap boundary (`sweeps.stop.check_stop`), not inside a write to the journal or MLflow (an
+    interrupt raised there broke the journal's lock file); Optuna fails it, `optimize` marks it `INTERRUPTED`, and
+    the worker ends with `INTERRUPTED_EXIT`, without a traceback."""
+    from sweeps.stop import STOP
+
     logging.getLogger("optuna.study._optimize").addFilter(_NoInterruptTraceback())
-    interruptible()
+    signal.signal(signal.SIGINT, lambda signum, frame: STOP.set())
     try:
         worker(args, index, n_trials)
     except KeyboardInterrupt:
-        received()
         sys.exit(INTERRUPTED_EXIT)
 
 
@@ -359,16 +362,18 @@ def optimize(study, objective, n_trials: int, catch=()):
     marked `INTERRUPTED` (with its number: a retry inherits its user attributes; Optuna fails it) and the interrupt
     goes on up."""
 
+    from sweeps.stop import check_stop
+
     def recorded(trial):
         trial.set_user_attr(WORKER, worker_record(trial.number))
         try:
+            check_stop()  # asked to stop before this trial began
             return objective(trial)
         except KeyboardInterrupt:
-            received()
             trial.set_user_attr(INTERRUPTED, trial.number)
             raise
 
-    study.optimize(recorded, n_trials=n_trials, catch=catch, callbacks=[print_trial])
+    study.optimize(recorded, n_trials=n_trials, catch=catch, callbacks=[print_trial, lambda study, trial: check_stop()])
 
 
 def worker_record(trial_number: int) -> dict:

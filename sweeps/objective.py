@@ -39,6 +39,7 @@ from rtrrl.config import Params, flatten
 from rtrrl.stages import first_learning_lap, run_evaluate, run_finetune
 from rtrrl.tasks import DEFAULT_TASK, TASKS
 from rtrrl.tracking import child_run
+from sweeps.stop import check_stop
 
 
 class Diverged(RuntimeError):
@@ -83,7 +84,8 @@ def draw_key(seed: int, draw: int) -> str:
 
 def report_lap(trial: optuna.Trial, mlrun, seed: int, lap: dict, first_lap: int = 0, draw: int = 0):
     """`run_finetune`'s `on_lap`: the lap's return to MLflow (written now); from lap `first_lap` on, also to
-    Optuna at step `lap_step(seed, lap, draw)`, then ask the pruner."""
+    Optuna at step `lap_step(seed, lap, draw)`, then ask the pruner; a worker asked to stop stops here."""
+    check_stop()
     if not math.isfinite(lap["return"]) or lap["mean_skipped"] > 0 or lap["mean_restored"] > 0:
         raise Diverged(f"trial {trial.number}: non-finite updates in lap {lap['lap']}")
     mlrun.log_metrics({f"seed{draw_key(seed, draw)}.lap_return": lap["return"]}, step=lap["lap"])  # stamped as it ends
@@ -134,6 +136,7 @@ def run_trial(trial: optuna.Trial, params: Params, values: dict, *, cell: str, s
             for draw in range(draws):
                 key = draw_key(seed, draw)
                 on_lap = functools.partial(report_lap, trial, mlrun, seed, first_lap=first_learning_lap(p), draw=draw)
+                check_stop()
                 with tempfile.TemporaryDirectory() as folder:
                     try:
                         run_finetune(p, TASKS[SWEPT_TASK], cell, seed,
@@ -142,6 +145,7 @@ def run_trial(trial: optuna.Trial, params: Params, values: dict, *, cell: str, s
                                      noise_seed=seed + NOISE_DRAW_OFFSET * draw)
                     except FloatingPointError as err:  # a non-finite state is never checkpointed
                         raise Diverged(f"trial {trial.number}, seed {key}: {err}") from err
+                    check_stop()
                     returns[key] = evaluation_returns(p, cell, seed, Path(folder) / "actor.eqx")
                 for track, ret in enumerate(returns[key]):
                     mlrun.log_metrics({f"seed{key}.eval_return": ret}, step=track)

@@ -566,12 +566,15 @@ def sleepy_trial_worker(args, index, n_trials):
     """A sweep worker whose trials (an MLflow run each, as sweeps/objective.py's) run until a signal stops them."""
     from rtrrl import tracking
     from sweeps import driver
+    from sweeps.stop import check_stop
 
     def objective(trial):
+        trial.suggest_float("x", 0.0, 1.0)
         with tracking.child_run(f"sweep:{args.study_name}", driver.group_of(args.study_name), f"trial-{trial.number}",
                                 tags={"trial": trial.number}):
-            trial.suggest_float("x", 0.0, 1.0)
-            time.sleep(600)
+            for _ in range(6000):  # laps of 0.1 s, as sweeps/objective.py's, each ending with `check_stop`
+                time.sleep(0.1)
+                check_stop()
 
     study = optuna.load_study(study_name=args.study_name, storage=driver.storage(args.storage, args.study_name))
     driver.optimize(study, objective, n_trials)

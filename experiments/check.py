@@ -30,8 +30,8 @@ OK_FILE = Path("params.ok")
 OK_TEXT = "params.yaml passed experiments/check.py\n"
 
 
-def check(params: Params, source: str) -> list[str]:
-    """Raise `ConfigError` for what a stage would refuse; return warnings for what only some stages refuse."""
+def check(params: Params, source: str) -> None:
+    """Raise `ConfigError` for what a stage would refuse."""
     try:
         params.finetune.agent_config()
         for task in TASKS.values():
@@ -40,11 +40,7 @@ def check(params: Params, source: str) -> list[str]:
         raise
     except ValueError as err:
         raise ConfigError(f"{source}: {err}") from None
-    try:
-        PPOConfig.of(params.finetune, params.ppo)
-    except ConfigError as err:
-        return [f"warning: {source}: {err}: the ppo stages will refuse it"]
-    return []
+    PPOConfig.of(params.finetune, params.ppo)
 
 
 def main(argv=None):
@@ -54,11 +50,9 @@ def main(argv=None):
     args = parser.parse_args(argv)
     try:
         params = load_params(args.params)
-        warnings = check(params, str(args.params))
+        check(params, str(args.params))
     except ConfigError as err:
         sys.exit(f"error: {err}")
-    for line in warnings:
-        print(line, file=sys.stderr)
     print(pipeline_line(params, f"{args.params} (profile {profile_label(args.params, params)})"), flush=True)
     args.out.write_text(OK_TEXT)
 

@@ -87,10 +87,10 @@ def test_both_fine_tuning_algorithms_sample_from_the_capped_behaviour_policy():
     assert PPOLaps(PPOConfig()).driver(spec, model, 0, None).ppo.policy.sigma_max == spec.policy.sigma_max
 
 
-def test_correlated_exploration_noise_is_refused_for_ppo():
-    """finetune.noise_correlation is RTRRL's; PPO's ratio assumes white noise, so it stops with the key's name."""
+def test_ppo_samples_white_noise_whatever_rtrrls_noise_correlation():
+    """finetune.noise_correlation is RTRRL's exploration noise; PPO's ratio assumes white noise, so a profile with
+    ρ > 0 (the recommended one) gives PPO the same configuration as ρ = 0."""
     from rtrrl.config import FinetuneConfig, PPOParams
 
-    with pytest.raises(ValueError, match="finetune.noise_correlation"):
-        PPOConfig.of(FinetuneConfig(noise_correlation=0.9), PPOParams())
+    assert PPOConfig.of(FinetuneConfig(noise_correlation=0.9), PPOParams()) == PPOConfig.of(FinetuneConfig(), PPOParams())
     assert PPOConfig.of(FinetuneConfig(), PPOParams()).sigma_max is None

@@ -30,7 +30,7 @@ import numpy as np
 import optax
 
 from rtrrl.agent import AgentConfig
-from rtrrl.config import ConfigError, FinetuneConfig, PPOParams
+from rtrrl.config import FinetuneConfig, PPOParams
 from rtrrl.flat import Flattener
 from rtrrl.model import build_network
 from rtrrl.networks import RecurrentNet
@@ -65,11 +65,10 @@ class PPOConfig(PPOParams):
 
     @classmethod
     def of(cls, finetune: FinetuneConfig, ppo: PPOParams) -> PPOConfig:
-        """The pipeline's PPO: params' `ppo` section with `finetune`'s shared values."""
+        """The pipeline's PPO: params' `ppo` section with `finetune`'s shared values (the paper's "same hyperparameters").
+        `finetune.noise_correlation` is RTRRL's exploration noise and not among them: PPO's clipped ratio assumes
+        white noise, which it samples whatever ρ is."""
         f = finetune
-        if f.noise_correlation > 0.0:
-            raise ConfigError(f"finetune.noise_correlation ({f.noise_correlation}) is RTRRL's exploration noise; the "
-                              "PPO baseline samples white noise: set it to 0 for --algo ppo")
         return cls(**asdict(ppo), gamma=f.gamma, lam=f.lam, actor_lr=f.actor_lr, critic_lr=f.critic_lr,
                    entropy=f.entropy, penalty=f.penalty, sigma_max=f.sigma_max)
 

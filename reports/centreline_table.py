@@ -41,8 +41,8 @@ def centreline_lines(section) -> list[str]:
              "driving direction) at the nearest keypoint, on straights and in turns (a car that cuts corners has "
              "ℓ > 0 in left turns, ℓ < 0 in right turns); medians over seeds × evaluation tracks, mode "
              "(`python -m rtrrl.envs.centreline --eval EVAL.json --trajectories EVAL.npz` for one evaluation):", "",
-             "| cell | model | mean \\|ℓ\\| | straights: mean ℓ (bias) | straights: mean \\|ℓ\\| | left turns: mean ℓ | "
-             "right turns: mean ℓ |", "|---|---|---|---|---|---|---|"]
+             "| cell | model | mean \\|ℓ\\| | straights: mean ℓ (bias) | straights: mean \\|ℓ\\| | "
+             "left turns: mean ℓ | right turns: mean ℓ |", "|---|---|---|---|---|---|---|"]
     fields = {"mean_abs_offset": "{:.2f}", "straight_offset": "{:+.2f}", "straight_abs_offset": "{:.2f}",
               "left_turn_offset": "{:+.2f}", "right_turn_offset": "{:+.2f}"}
     for cell in section.cells:

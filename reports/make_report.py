@@ -120,7 +120,8 @@ def plot_per_lap(ax, t: Section, stage: str, key: str) -> bool:
     return drawn
 
 
-def figure_finetune(t: Section, out: Path, stage: str, title: str, key: str = "return", ylabel="cumulative reward per lap"):
+def figure_finetune(t: Section, out: Path, stage: str, title: str, key: str = "return",
+                    ylabel="cumulative reward per lap"):
     fig, ax = plt.subplots(figsize=(5, 3.5))
     plot_per_lap(ax, t, stage, key)
     ax.set(xlabel="lap", ylabel=ylabel, title=title)
@@ -231,7 +232,8 @@ def figure_eval_trajectories(t: Section, out: Path, cell: str, seed: int) -> lis
             draw_trace(ax, trace, color, f"{t.task.labels.episodes[:-1]} {i}", "intervention" in t.task.summed_info)
         ax.set(title=f"{title} ({cell}, seed {seed})", aspect="equal")
         ax.legend(fontsize=6)
-    fig.suptitle(f"Evaluation; red: {t.task.labels.off_trace}" + ("; ×: intervention" if "intervention" in t.task.summed_info else ""))
+    fig.suptitle(f"Evaluation; red: {t.task.labels.off_trace}"
+                 + ("; ×: intervention" if "intervention" in t.task.summed_info else ""))
     fig.tight_layout()
     fig.savefig(out / "eval_trajectories.png", dpi=120)
     plt.close(fig)
@@ -321,7 +323,8 @@ def _pretraining_and_evaluation(section: dict, lines: list):
 
 
 def _eval_table(t: Section, before: dict, after: dict, lines: list):
-    lines += [f"| cell | median return, pretrained | median return, fine-tuned | {t.task.labels.episodes} × seeds |", "|---|---|---|---|"]
+    lines += [f"| cell | median return, pretrained | median return, fine-tuned | {t.task.labels.episodes} × seeds |",
+              "|---|---|---|---|"]
     for cell in t.cells:
         b, a = before.get(cell) or [np.nan], after.get(cell) or [np.nan]
         lines.append(f"| {cell} | {np.median(b):.1f} | {np.median(a):.1f} | {len(before.get(cell, []))} |")
@@ -332,7 +335,8 @@ def _shift_lines(rows: list[dict], title: str, paper: list[tuple] = ()) -> list[
     lines = [f"| {title} | cell | initial | first after shift | best after shift | recovered | seeds |",
              "|---|---|---|---|---|---|---|"]
     lines += ([f"| {title} | {r['cell']} | {r['initial']:.1f} | {r['first_after_shift']:.1f} | "
-               f"{r['best_after_shift']:.1f} | {'yes' if recovered(r['initial'], r['best_after_shift']) else 'no'} | {r['seeds']} |" for r in rows]
+               f"{r['best_after_shift']:.1f} | {'yes' if recovered(r['initial'], r['best_after_shift']) else 'no'} | "
+               f"{r['seeds']} |" for r in rows]
               or [f"| {title} | (no shifted lap finished) | | | | | |"])
     return lines + [f"| {title} | paper: {cell} | {a:.0f} | {b:.0f} | {c:.0f} | "
                     f"{'yes' if recovered(a, c) else 'no'} | |" for cell, a, b, c in paper]
@@ -357,16 +361,18 @@ def summary_lines(cells: list[str], ours: dict[str, dict[str, list[float]]], lt_
             mine = (f"{np.mean(values):.1f} ± {np.std(values):.1f} [{np.median(values):.1f}]" if values else "—")
             gap = f"{np.mean(values) - mean:+.1f}" if values and np.isfinite(mean) else "—"
             lines.append(f"| {algorithm}, {cell} | {mean:.1f} ± {std:.1f} | {mine} | {gap} |")
-    lines += ["", "Data: `metrics/eval_finetuned/CELL_SEED.json`, `metrics/eval_ppo/CELL_SEED.json` (DVC outputs; MLflow "
-              "stages `evaluate_finetuned`, `evaluate_ppo`).", ""]
+    lines += ["", "Data: `metrics/eval_finetuned/CELL_SEED.json`, `metrics/eval_ppo/CELL_SEED.json` (DVC outputs; "
+              "MLflow stages `evaluate_finetuned`, `evaluate_ppo`).", ""]
     _, paper_initial, paper_first, paper_best = PAPER_LT_SHIFT["steering"][0]
     row = next((r for r in lt_shift if r["cell"] == "ctrnn"), None)
     lines += ["LineTracking, steering shift, CT-RNN (cumulative reward per lap; the paper's real car, ours simulated, "
               "median over seeds; data: `metrics/linetracking/shift/ctrnn_SEED.json`):", "",
               "| lap | paper | ours | gap |", "|---|---|---|---|"]
-    for name, key, paper in (("last un-shifted", "initial", paper_initial), ("first shifted", "first_after_shift", paper_first),
+    for name, key, paper in (("last un-shifted", "initial", paper_initial),
+                             ("first shifted", "first_after_shift", paper_first),
                              ("best shifted", "best_after_shift", paper_best)):
-        lines.append(f"| {name} | {paper} | {row[key]:.1f} | {row[key] - paper:+.1f} |" if row else f"| {name} | {paper} | — | — |")
+        lines.append(f"| {name} | {paper} | {row[key]:.1f} | {row[key] - paper:+.1f} |" if row
+                     else f"| {name} | {paper} | — | — |")
     return lines + [""]
 
 
@@ -382,9 +388,11 @@ def markdown(p, group: str, sections: list[dict]) -> str:
         f"{p.env.eval_tracks}.", "",
     ]
     _pretraining_and_evaluation(cr, lines)
-    lines += ["", "![evaluation](carracing/eval_boxplot.png)", "", *centreline_lines(cr["outputs"]), "### Fine-tuning", "",
+    lines += ["", "![evaluation](carracing/eval_boxplot.png)", "", *centreline_lines(cr["outputs"]),
+              "### Fine-tuning", "",
               "Return of each fine-tuning lap (the sampled actions RTRRL learns from, on the fine-tuning track "
-              f"{p.env.finetune_track}{' + 1000·seed' if p.env.track_per_seed else ''}):", "", "![laps](carracing/finetune_laps.png)", ""]
+              f"{p.env.finetune_track}{' + 1000·seed' if p.env.track_per_seed else ''}):", "",
+              "![laps](carracing/finetune_laps.png)", ""]
     if p.env.eval_every_lap:
         lines += ["The paper's line plot: the mode's median evaluation return over the evaluation tracks and seeds, "
                   "before fine-tuning (lap 0) and after each lap (±std):", "",
@@ -396,12 +404,13 @@ def markdown(p, group: str, sections: list[dict]) -> str:
               "![evaluation trajectories](carracing/eval_trajectories.png)", "",
               f"Data: {', '.join(f'`{f}`' for f in cr['eval_trajectories']) or '—'}.", "",
               "### Distribution shift (steering offset)", "",
-              f"δ_s = {p.shift.delta} after N_s = {p.shift.after_steps} steps. Initial: last un-shifted lap; first after "
-              "shift: first fully shifted lap; best: the best fully shifted lap; medians over seeds.", ""]
+              f"δ_s = {p.shift.delta} after N_s = {p.shift.after_steps} steps. Initial: last un-shifted lap; first "
+              "after shift: first fully shifted lap; best: the best fully shifted lap; medians over seeds.", ""]
     lines += _shift_lines(cr["shift"], "steering")
     lines += ["", "The paper's CarRacing shift table measures something else (the evaluation tracks, mode): the "
               "pretrained model, the pretrained model with the shift, and after fine-tuning with it:", "",
-              "| cell | paper: initial eval | paper: initial eval, shifted | paper: after fine-tuning |", "|---|---|---|---|"]
+              "| cell | paper: initial eval | paper: initial eval, shifted | paper: after fine-tuning |",
+              "|---|---|---|---|"]
     lines += [f"| {cell} (paper) | " + " | ".join(f"{m:.2f} ± {sd:.2f}" for m, sd in columns) + " |"
               for cell, columns in CARRACING_SHIFT.items()]
     lines += ["", "![shift laps](carracing/shift_laps.png)", "", "### PPO baseline", "",
@@ -422,7 +431,8 @@ def markdown(p, group: str, sections: list[dict]) -> str:
     lines += [
         "## LineTracking (simulated RoboRacer, event camera)", "",
         f"Cells {', '.join(q.cells)}; seeds {p.seeds}; {q.laps} fine-tuning laps on the `{q.layout}` line; "
-        f"evaluation: {q.eval_laps} consecutive laps from the start line; operator intervention beyond {q.d_max} m.", "",
+        f"evaluation: {q.eval_laps} consecutive laps from the start line; operator intervention beyond {q.d_max} m.",
+        "",
     ]
     _pretraining_and_evaluation(lt, lines)
     lines += ["", "Interventions per evaluation lap (mean over laps and seeds):", "",
@@ -431,7 +441,8 @@ def markdown(p, group: str, sections: list[dict]) -> str:
         b, a = lt["interventions_before"].get(cell) or [np.nan], lt["interventions_after"].get(cell) or [np.nan]
         lines.append(f"| {cell} | {np.mean(b):.2f} | {np.mean(a):.2f} |")
     lines += ["", "![evaluation](linetracking/eval_boxplot.png)", "", "### Fine-tuning", "",
-              "![laps](linetracking/finetune_laps.png)", "", "![interventions](linetracking/finetune_intervention.png)", "",
+              "![laps](linetracking/finetune_laps.png)", "",
+              "![interventions](linetracking/finetune_intervention.png)", "",
               "![diagnostics](linetracking/finetune_diagnostics.png)", "",
               "![trajectories](linetracking/finetune_trajectories.png)", "",
               f"Data: `{lt['trajectories']}/laps.npz`.", "",
@@ -440,16 +451,19 @@ def markdown(p, group: str, sections: list[dict]) -> str:
               f"Data: {', '.join(f'`{f}`' for f in lt['eval_trajectories']) or '—'}.", "",
               f"Lap tables segmented from the MCAP run logs (seed {p.seeds[0]}; `python -m rtrrl.logs.laps FILE`):", ""]
     for cell, laps in lt["mcap"].items():
-        lines += [f"**{cell}**", "", "| log | lap | duration [s] | reward | interventions | mean dist [m] | max dist [m] | complete |",
+        lines += [f"**{cell}**", "",
+                  "| log | lap | duration [s] | reward | interventions | mean dist [m] | max dist [m] | complete |",
                   "|---|---|---|---|---|---|---|---|"]
         lines += [f"| {name} | {lap.index} | {lap.duration:.2f} | {lap.reward:.1f} | {lap.interventions} | "
                   f"{lap.mean_distance:.3f} | {lap.max_distance:.3f} | {lap.complete} |" for name, lap, _ in laps]
         lines += [f"> {w}" for _, _, warns in laps[:1] for w in warns] + [""]
     lines += ["### Distribution shift", "",
-              f"Steering offset δ_s = {q.shift_rad} rad after N_s = {q.shift_after_steps} steps; with and without sun.", ""]
+              f"Steering offset δ_s = {q.shift_rad} rad after N_s = {q.shift_after_steps} steps; with and without "
+              "sun.", ""]
     lines += (_shift_lines(lt["shift"], "steering", PAPER_LT_SHIFT["steering"])
               + _shift_lines(lt["shift_sun"], "steering & sun", PAPER_LT_SHIFT["steering & sun"])[2:])
-    lines += ["", "![shift laps](linetracking/shift_laps.png)", "", "![shift + sun laps](linetracking/shift_sun_laps.png)", ""]
+    lines += ["", "![shift laps](linetracking/shift_laps.png)", "",
+              "![shift + sun laps](linetracking/shift_sun_laps.png)", ""]
     return "\n".join(lines)
 
 
@@ -484,7 +498,8 @@ def task_figures(t: Section, out: Path, p) -> dict:
         section["ppo"] = eval_values(t, "ppo")
     if t.task.logs_mcap:
         section["mcap"] = mcap_lap_tables(t, p.seeds[0])
-    (figures / "shift_table.json").write_text(json.dumps({k: v for k, v in section.items() if k.startswith("shift")}, indent=1))
+    (figures / "shift_table.json").write_text(
+        json.dumps({k: v for k, v in section.items() if k.startswith("shift")}, indent=1))
     return section
 
 

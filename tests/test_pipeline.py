@@ -37,12 +37,13 @@ def test_smoke_pipeline_with_dvc_repro_in_a_clone(tmp_path):
     times = run([sys.executable, "experiments/repro.py", "--times"], clone, env).stdout  # the same, from MLflow
     assert "| pretrain | 3 |" in times and "wall " not in times
     assert "Data and pipelines are up to date." in run(["dvc", "repro"], clone, env).stdout  # nothing left to do
-    assert run(["dvc", "exp", "list", "--name-only"], clone, env).stdout.strip() == ""  # the members' experiments are gone
+    # the members' experiments are gone
+    assert run(["dvc", "exp", "list", "--name-only"], clone, env).stdout.strip() == ""
 
     report = (clone / "reports/report.md").read_text()
     for figure in ["pretrain_val_loss", "eval_boxplot", "finetune_laps", "finetune_eval_laps", "finetune_diagnostics",
-                   "finetune_trajectories", "eval_trajectories", "shift_laps", "ppo_laps", "ppo_eval_laps", "autoencoder",
-                   "actions"]:
+                   "finetune_trajectories", "eval_trajectories", "shift_laps", "ppo_laps", "ppo_eval_laps",
+                   "autoencoder", "actions"]:
         assert (clone / f"reports/carracing/{figure}.png").stat().st_size > 1000, figure
         assert f"carracing/{figure}.png" in report
     assert "| lru |" in report
@@ -54,8 +55,9 @@ def test_smoke_pipeline_with_dvc_repro_in_a_clone(tmp_path):
     assert len(ppo_rows) == 1 and "nan" not in ppo_rows[0]  # the PPO-vs-RTRRL table has both numbers
     summary = [line for line in report.splitlines() if line.startswith(("| RTRRL, ", "| PPO, "))]
     assert len(summary) == 6 and "| RTRRL, lrcssm | 775.4 ± 58.9 |" in report and "—" not in "".join(summary)
-    for figure in ["pretrain_val_loss", "eval_boxplot", "finetune_laps", "finetune_intervention", "finetune_diagnostics",
-                   "finetune_trajectories", "eval_trajectories", "shift_laps", "shift_sun_laps", "autoencoder", "actions"]:
+    for figure in ["pretrain_val_loss", "eval_boxplot", "finetune_laps", "finetune_intervention",
+                   "finetune_diagnostics", "finetune_trajectories", "eval_trajectories", "shift_laps", "shift_sun_laps",
+                   "autoencoder", "actions"]:
         assert (clone / f"reports/linetracking/{figure}.png").stat().st_size > 1000, figure
         assert f"linetracking/{figure}.png" in report
     assert "**lrcssm**" in report and "| log.mcap | 0 |" in report  # a lap table read from the MCAP log
@@ -86,7 +88,8 @@ def test_smoke_pipeline_with_dvc_repro_in_a_clone(tmp_path):
     for stage in ["linetracking_pretrain", "linetracking_evaluate_pretrained", "linetracking_finetune",
                   "linetracking_evaluate_finetuned", "linetracking_shift", "linetracking_shift_sun"]:
         mine = [r for r in children if parents.get(r.data.tags["mlflow.parentRunId"]) == stage]
-        assert [(r.data.tags["cell"], r.data.tags["seed"], r.info.status) for r in mine] == [("lrcssm", "0", "FINISHED")], stage
+        assert ([(r.data.tags["cell"], r.data.tags["seed"], r.info.status) for r in mine]
+                == [("lrcssm", "0", "FINISHED")]), stage
     lt = [r for r in children if parents[r.data.tags["mlflow.parentRunId"]] == "linetracking_finetune"][0]
     assert [m.step for m in client.get_metric_history(lt.info.run_id, "intervention")] == [0, 1]  # per lap
     artifacts = {a.path for a in client.list_artifacts(lt.info.run_id, "mcap")}
@@ -125,7 +128,8 @@ def test_the_recommended_profile_builds_paper_like_clones_and_fine_tunes_them_wi
 
     client = mlflow.MlflowClient(f"sqlite:///{clone / 'mlflow.db'}")
     runs = client.search_runs([client.get_experiment_by_name("rtrrl").experiment_id])
-    (finetune,) = [r for r in runs if r.data.tags.get("rtrrl.stage") == "finetune" and "mlflow.parentRunId" in r.data.tags]
+    (finetune,) = [r for r in runs
+                   if r.data.tags.get("rtrrl.stage") == "finetune" and "mlflow.parentRunId" in r.data.tags]
     recipe = yaml.safe_load((ROOT / "experiments/profiles/recommended.yaml").read_text())
     for section in ("finetune", "env"):
         for key, value in recipe[section].items():

@@ -92,5 +92,6 @@ def test_ppo_samples_white_noise_whatever_rtrrls_noise_correlation():
     ρ > 0 (the recommended one) gives PPO the same configuration as ρ = 0."""
     from rtrrl.config import FinetuneConfig, PPOParams
 
-    assert PPOConfig.of(FinetuneConfig(noise_correlation=0.9), PPOParams()) == PPOConfig.of(FinetuneConfig(), PPOParams())
+    assert (PPOConfig.of(FinetuneConfig(noise_correlation=0.9), PPOParams())
+            == PPOConfig.of(FinetuneConfig(), PPOParams()))
     assert PPOConfig.of(FinetuneConfig(), PPOParams()).sigma_max is None

@@ -36,8 +36,8 @@ def checkpoints(tmp_path_factory):
 
     folder = tmp_path_factory.mktemp("sweep")
     demos_cmd.main(["--out", str(folder / "demos"), "--episodes", "2", "--frames", "48"])
-    pretrain_cmd.main(["--all-cores", "--demos", str(folder / "demos"), "--cell", "lru", "--hidden", "8", "--latent", "8",
-                       "--out", str(folder / "ckpt/lru_0.eqx"), "--epochs", "1", "--seq-len", "16"])
+    pretrain_cmd.main(["--all-cores", "--demos", str(folder / "demos"), "--cell", "lru", "--hidden", "8",
+                       "--latent", "8", "--out", str(folder / "ckpt/lru_0.eqx"), "--epochs", "1", "--seq-len", "16"])
     return folder / "ckpt"
 
 
@@ -84,13 +84,15 @@ def test_bayes_sweep_with_two_workers_on_one_journal(tmp_path, checkpoints):
 
     best = load_params(ROOT / "params.yaml", tmp_path / "journal-test_best.yaml")  # a valid profile
     assert 1e-7 <= best.finetune.actor_lr <= 1e-4
-    published = study_folder("journal-test", tmp_path / "studies")  # the files a sweep commits: summary, profile, journal, clones
+    # the files a sweep commits: summary, profile, journal, clones
+    published = study_folder("journal-test", tmp_path / "studies")
     summary = json.loads((published / "summary.json").read_text())
     assert summary["kind"] == "bayes" and summary["states"] == {"COMPLETE": 3} and summary["wall_seconds"] > 0
     assert summary["space"]["actor_lr"] == {"log_uniform": [1e-7, 1e-4]} and len(summary["trials"]) == 3
     assert summary["objective"] == "paired" and summary["before"] == {"seed0": before} and "anchor" in summary["space"]
     assert summary["best"]["value"] == max(t.value for t in study.trials)
-    assert load_params(ROOT / "params.yaml", published / "best.yaml").finetune.actor_lr == summary["best"]["params"]["actor_lr"]
+    assert (load_params(ROOT / "params.yaml", published / "best.yaml").finetune.actor_lr
+            == summary["best"]["params"]["actor_lr"])
     copied = optuna.load_study(study_name="journal-test", storage=optuna.storages.JournalStorage(
         JournalFileBackend(str(published / "study.journal"))))
     assert [t.value for t in copied.trials] == [t.value for t in study.trials]
@@ -119,7 +121,8 @@ def test_bayes_sweep_with_two_workers_on_one_journal(tmp_path, checkpoints):
     assert [e["return"] for e in run["before"]] == before and run["laps"] != []
     assert f"| {top.number} | " in (published / "replicates.md").read_text()
     page = "\n".join(hyperparameter_lines(best.finetune, tmp_path / "figures", folder=tmp_path / "studies"))
-    assert "experiments/studies/replicate.py --study-name journal-test" in page and f"| {top.number} | " in page  # the report shows them
+    # the report shows them
+    assert "experiments/studies/replicate.py --study-name journal-test" in page and f"| {top.number} | " in page
 
     import mlflow
 
@@ -410,7 +413,8 @@ def test_a_sweep_worker_killed_mid_trial(tmp_path, checkpoints):
                     JournalFileBackend(str(journal))))
             except KeyError:  # the journal file exists before the study's record is in it
                 continue
-            running = [t for t in study.get_trials(states=(optuna.trial.TrialState.RUNNING,)) if "worker" in t.user_attrs]
+            running = [t for t in study.get_trials(states=(optuna.trial.TrialState.RUNNING,))
+                       if "worker" in t.user_attrs]
             if running:
                 killed = running[0].number
                 os.kill(running[0].user_attrs["worker"]["pid"], signal.SIGKILL)
@@ -501,7 +505,7 @@ def test_a_killed_sweep_takes_its_workers_with_it(tmp_path):
     """SIGKILL the sweep process: its spawned worker must not live on (and write into the study)."""
     pidfile = tmp_path / "worker.pid"
     code = ("import argparse; from sweeps import driver; from tests import test_sweeps; "
-            "driver.run_round(test_sweeps.sleepy_worker, argparse.Namespace(workers=1, pidfile=%r), 1)" % str(pidfile))
+            f"driver.run_round(test_sweeps.sleepy_worker, argparse.Namespace(workers=1, pidfile={str(pidfile)!r}), 1)")
     sweep = subprocess.Popen([sys.executable, "-c", code], cwd=ROOT)
     deadline = time.time() + 120
     while not pidfile.exists() and time.time() < deadline:
@@ -551,8 +555,8 @@ def test_a_study_resumes_only_on_the_clones_it_started_with(tmp_path, checkpoint
 
     spec, model, _ = load_model(checkpoints / "lru_0.eqx")
     save_model(tmp_path / "same/lru_0.eqx", spec, model, {"stage": "rebuilt elsewhere"})
-    driver.check_clones(study, driver.clone_digests(argparse.Namespace(**{**vars(args), "checkpoints": tmp_path / "same"}),
-                                                     params))
+    driver.check_clones(study, driver.clone_digests(
+        argparse.Namespace(**{**vars(args), "checkpoints": tmp_path / "same"}), params))
     leaves, treedef = jax.tree_util.tree_flatten(model)
     first = next(i for i, leaf in enumerate(leaves) if eqx.is_inexact_array(leaf))
     leaves[first] = leaves[first] + jnp.float32(1e-6)

@@ -65,9 +65,9 @@ class PPOConfig(PPOParams):
 
     @classmethod
     def of(cls, finetune: FinetuneConfig, ppo: PPOParams) -> PPOConfig:
-        """The pipeline's PPO: params' `ppo` section with `finetune`'s shared values (the paper's "same hyperparameters").
-        `finetune.noise_correlation` is RTRRL's exploration noise and not among them: PPO's clipped ratio assumes
-        white noise, which it samples whatever ρ is."""
+        """The pipeline's PPO: params' `ppo` section with `finetune`'s shared values (the paper's "same
+        hyperparameters"). `finetune.noise_correlation` is RTRRL's exploration noise and not among them: PPO's
+        clipped ratio assumes white noise, which it samples whatever ρ is."""
         f = finetune
         return cls(**asdict(ppo), gamma=f.gamma, lam=f.lam, actor_lr=f.actor_lr, critic_lr=f.critic_lr,
                    entropy=f.entropy, penalty=f.penalty, sigma_max=f.sigma_max)

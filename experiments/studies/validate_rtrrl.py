@@ -18,7 +18,7 @@ this project's agent, separate recurrent actor and critic (the paper's share one
 
 OUT/settings.json holds the settings, OUT/runs/TASK/CELL_SEED.json each finished run (a killed study resumes
 there; an unfinished run resumes from OUT/runs/TASK/CELL_SEED.npz, its last evaluation), OUT/validate_rtrrl.json
-and .md the table, OUT/learning_curves.png the evaluations against the steps (median over the seeds).
+and .md the table, OUT/learning_curves.png the evaluations and training returns against the steps.
 Every run is one worker process pinned to a core of its own (`--jobs` side by side).
 """
 
@@ -210,22 +210,19 @@ def table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def _median_curve(runs: list[dict], key: str, value: str) -> tuple[list[float], np.ndarray]:
-    """Steps (millions) and the median over the runs of `value` in their `key` records; a run that stopped at the
-    task's maximum holds its last value (its best cannot change), one stopped otherwise drops out."""
-    longest = max(len(r[key]) for r in runs)
-    interval = runs[0][key][0]["steps"]
-    padded = []
-    for r in runs:
-        values = [np.nan if e[value] is None else e[value] for e in r[key]]
-        fill = values[-1] if r["stopped"] == "target" else np.nan
-        padded.append(values + [fill] * (longest - len(values)))
-    return [(k + 1) * interval / 1e6 for k in range(longest)], np.nanmedian(np.array(padded, float), axis=0)
+def _median_best(runs: list[dict]) -> tuple[list[float], np.ndarray]:
+    """Steps (millions) and the median over the runs of the best evaluation so far; a run that stopped early
+    holds its best (it stops at the task's maximum, or at --steps, where every run ends)."""
+    longest = max(len(r["evals"]) for r in runs)
+    interval = runs[0]["evals"][0]["steps"]
+    held = [list(np.maximum.accumulate([e["score"] for e in r["evals"]])) for r in runs]
+    held = [h + [h[-1]] * (longest - len(h)) for h in held]
+    return [(k + 1) * interval / 1e6 for k in range(longest)], np.median(np.array(held, float), axis=0)
 
 
 def plot(results: list[dict], tasks: list[str], cells: list[str], path: Path) -> None:
-    """Per task: the evaluations (top) and the training episodes' mean return per chunk (bottom) against the steps,
-    each seed faint and the median over the seeds bold."""
+    """Per task: each seed's evaluations (faint) and the median over the seeds of the best one so far (bold, the
+    table's number as the steps go by); below, each seed's training episodes' mean return per chunk."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -239,21 +236,21 @@ def plot(results: list[dict], tasks: list[str], cells: list[str], path: Path) ->
             if not runs:
                 continue
             for row, (key, value) in enumerate((("evals", "score"), ("chunks", "mean_return"))):
-                ax = axes[row][column]
                 for r in runs:
-                    ax.plot([e["steps"] / 1e6 for e in r[key]],
-                            [np.nan if e[value] is None else e[value] for e in r[key]],
-                            color=f"C{i}", alpha=0.25, lw=0.8)
-                steps, median = _median_curve(runs, key, value)
-                ax.plot(steps, median, color=f"C{i}", lw=2, marker="o" if len(steps) < 30 else None, ms=3,
-                        label=cell)
+                    axes[row][column].plot([e["steps"] / 1e6 for e in r[key]],
+                                           [np.nan if e[value] is None else e[value] for e in r[key]],
+                                           color=f"C{i}", alpha=0.3 if row == 0 else 0.5, lw=0.8,
+                                           label=cell if row == 1 and r is runs[0] else None)
+            steps, median = _median_best(runs)
+            axes[0][column].plot(steps, median, color=f"C{i}", lw=2.2, label=f"{cell}: median best so far")
         axes[0][column].set(title=TASKS[task].label, ylabel="evaluation: first-episode return\n(10 copies, sampled)")
-        axes[1][column].set(xlabel="environment steps (millions)", ylabel="training episodes' mean return")
+        axes[1][column].set(xlabel="environment steps (millions)", ylabel="training episodes' mean return\n"
+                            "(per 10,000 steps, each seed)")
         for ax in axes[:, column]:
             ax.grid(alpha=0.3)
-    axes[0][0].legend(fontsize=8)
+    axes[0][0].legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    fig.savefig(path, dpi=110)
     plt.close(fig)
 
 

@@ -26,6 +26,8 @@ pretrain:
   censor: [brake]   # action dimensions whose rest at the lower bound is fitted as the event u <= 0 (censored), not the point u = 0
 env:
   penalty_k: 0.1
+  penalty_mode: hull   # the learners' p_t: hull (ours: the hull's distance from the nearest keypoint), wheels (mean wheel distance) or log (log(1 + hull's)); evaluations: hull
+  penalty_double_count: false  # the learners' penalty counted twice, as the authors' code does (k_eff ~ 2k); evaluations: once
   lap_steps: 1000
   eval_tracks: [10001, 10002, 10003]
   finetune_track: 20000

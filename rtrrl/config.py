@@ -71,6 +71,10 @@ class PretrainConfig:
 @dataclass(frozen=True)
 class EnvConfig:
     penalty_k: float = num(0.1, ge=0)
+    # the learners' p_t (rtrrl.envs.carracing.PENALTY_MODES; evaluations: hull), counted twice as the authors' code
+    # does (k_eff ≈ 2k; evaluations: once)
+    penalty_mode: Literal["hull", "wheels", "log"] = "hull"
+    penalty_double_count: bool = False
     lap_steps: int = num(1000, ge=1)
     eval_tracks: list[int] = field(default_factory=lambda: [10001, 10002, 10003])
     finetune_track: int = 20000  # the track of every fine-tuning lap

@@ -171,12 +171,17 @@ def log_path(out: Path) -> Path:
 
 
 def lap_evaluation(params: Params, task: Task, spec: ModelSpec, encode, seed: int, env) -> Callable[[object], dict]:
-    """evaluate(actor) = {"eval_returns": the mode's return per evaluation episode, "eval_median_return"}:
-    the task's evaluation (`run_evaluate`'s episodes) of an actor in the middle of fine-tuning."""
+    """evaluate(actor) = {"eval_returns": the mode's return per evaluation episode, "eval_median_return", and
+    per episode the task's columns of `run_evaluate`'s rows, "eval_<column>" (CarRacing: the standard return, the
+    mean centreline distance and speed)}: the task's evaluation of an actor in the middle of fine-tuning."""
 
     def evaluate_actor(actor) -> dict:
-        returns = [r["return"] for r in evaluate(env, actor, spec.policy, task.eval_seeds(params, seed), encode=encode)]
-        return {"eval_returns": returns, "eval_median_return": float(np.median(returns))}
+        results = evaluate(env, actor, spec.policy, task.eval_seeds(params, seed), encode=encode, record=task.record)
+        rows = [episode_row(task, r) for r in results]
+        returns = [r["return"] for r in rows]
+        columns = [k for k in rows[0] if k not in ("seed", "return", "steps", "lap_finished", "sigma")]
+        return {"eval_returns": returns, "eval_median_return": float(np.median(returns)),
+                **{f"eval_{k}": [r[k] for r in rows] for k in columns}}
 
     return evaluate_actor
 
@@ -201,7 +206,7 @@ def run_finetune(params: Params, task: Task, cell: str | None, seed: int, *, sta
         RTRRL(params.finetune.agent_config())
     log = log_path(out) if task.logs_mcap else None
     env = task.make_env(params, shift=shift, sun=stage == "shift_sun", log=log,
-                        run=run_record(params, stage, spec.cell, seed, checkpoint))
+                        run=run_record(params, stage, spec.cell, seed, checkpoint), learner=True)
     eval_env = task.make_env(params) if task.evaluates_every_lap(params) and not shifted else None
     try:
         lap_rows = run_laps(

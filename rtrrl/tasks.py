@@ -58,7 +58,7 @@ class Task:
     record_demos: Callable  # (params, out, **options) -> [summary row per episode]
     demo_options: tuple[str, ...]  # the options `record_demos` takes
     demo_metrics: tuple[str, ...]  # the numbers of a demonstration's summary row that go to MLflow
-    make_env: Callable  # (params, *, shift=(δ_s, N_s) or None, sun=False, log=None, run=None) -> env
+    make_env: Callable  # (params, *, shift=(δ_s, N_s) or None, sun=False, log=None, run=None, learner=False) -> env
     selection: Callable  # params -> (env, seeds): pretraining's closed-loop model selection episodes
     eval_seeds: Callable  # (params, seed) -> the reset seed of each evaluation episode (None: go on)
     finetune_track: Callable  # (params, seed) -> (lap -> its reset seed), or None: the first lap from the run's seed, then go on
@@ -102,14 +102,17 @@ def _carracing_demos(folder: Path):
     return [(e.obs, e.action) for e in carracing_demos.load_directory(folder)]
 
 
-def _carracing_env(p: "Params", *, shift=None, sun=False, log=None, run=None):
-    """`log` and `run` are LineTracking's (CarRacing writes no MCAP log)."""
+def _carracing_env(p: "Params", *, shift=None, sun=False, log=None, run=None, learner=False):
+    """`log` and `run` are LineTracking's (CarRacing writes no MCAP log). Only the `learner`'s environment takes
+    `env.penalty_mode` and `env.penalty_double_count` (the authors' rewards); every evaluation scores ours."""
     if sun:
         raise ValueError("the sun is LineTracking's")
     delta, after = shift or (0.0, 0)
+    mode, double = (p.env.penalty_mode, p.env.penalty_double_count) if learner else ("hull", False)
     return carracing.make_carracing(p.env.penalty_k, shift_delta=delta, shift_after_steps=after,
                                     max_episode_steps=p.env.lap_steps, renderer=p.env.renderer,
-                                    shaping_gamma=p.finetune.gamma if p.env.tile_shaping else None)
+                                    shaping_gamma=p.finetune.gamma if p.env.tile_shaping else None,
+                                    penalty_mode=mode, penalty_double_count=double)
 
 
 def _carracing_episode_row(result: dict) -> dict:
@@ -163,8 +166,9 @@ CARRACING = Task(
 
 
 # -- LineTracking ----------------------------------------------------------------------------------------
-def _linetracking_env(p: "Params", *, shift=None, sun=False, log=None, run=None):
-    """The simulator of params' `linetracking` section; with `log`, its run is written to that MCAP file."""
+def _linetracking_env(p: "Params", *, shift=None, sun=False, log=None, run=None, learner=False):
+    """The simulator of params' `linetracking` section; with `log`, its run is written to that MCAP file (the
+    learner's environment is the same)."""
     lt = p.linetracking
     delta, after = shift or (0.0, 0)
     config = LineTrackingConfig(layout=lt.layout, d_max=lt.d_max, max_lap_steps=lt.max_lap_steps,

@@ -14,11 +14,12 @@ import pytest
 
 from rtrrl.agent import AgentConfig
 from rtrrl.checkpoint import CheckpointError, load_model, save_model
+from rtrrl.config import Params
 from rtrrl.data.carracing_demos import DemoFormatError, load_episode
 from rtrrl.envs.carracing import FINETUNE_SEED, CentrelinePenalty, SteeringShift, make_carracing, trajectory_point
 from rtrrl.optim import Optimizer, Schedule
 from rtrrl.tasks import TASKS
-from rtrrl.train.lap_run import rtrrl_finetune
+from rtrrl.train.lap_run import find_wrapper, rtrrl_finetune
 from rtrrl.train.ppo import PPOConfig, ppo_finetune
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -51,6 +52,50 @@ def test_centreline_penalty_is_k_times_the_distance_to_the_nearest_keypoint():
         assert info["centre_distance"] == pytest.approx(nearest, rel=1e-9)
         assert reward == pytest.approx(info["reward_standard"] - 0.3 * nearest, rel=1e-9, abs=1e-12)
         assert info["reward_modified"] == reward
+
+
+def test_the_authors_double_count_differs_from_ours_by_the_previous_steps_penalty_in_gymnasiums_own_env():
+    """One action sequence replayed through gymnasium's CarRacing-v3 with our penalty and with the authors'
+    (c·p_t subtracted from the env's own cumulative reward after the step): r_ours − r_authors = c·p_{t−1}, the
+    standard reward is the same, and the wheels' and log modes charge what they say."""
+    c, steps = 0.1, 120
+    ours = CentrelinePenalty(gym.make("CarRacing-v3"), k=c)
+    authors = CentrelinePenalty(gym.make("CarRacing-v3"), k=c, double_count=True)
+    wheels = CentrelinePenalty(gym.make("CarRacing-v3"), k=0.01, mode="wheels")
+    logged = CentrelinePenalty(gym.make("CarRacing-v3"), k=c, mode="log")
+    envs = (ours, authors, wheels, logged)
+    for env in envs:
+        env.reset(seed=5)
+    rng = np.random.default_rng(1)
+    previous = 0.0
+    for t in range(steps):
+        action = np.array([rng.uniform(-1, 1), rng.uniform(0.2, 0.8), 0.0])
+        steps_now = [e.step(action) for e in envs]
+        (_, r_ours, term, *_, info), (_, r_authors, *_, info_a), (*_, info_w), (*_, info_l) = steps_now
+        assert not term
+        assert r_ours - r_authors == pytest.approx(c * previous, abs=1e-9), t
+        assert info_a["reward_standard"] == pytest.approx(info["reward_standard"], abs=1e-9)
+        assert info_a["centre_distance"] == info["centre_distance"] == info["penalty"]
+        car = wheels.unwrapped.car
+        wheel_distances = [min(np.hypot(w.position[0] - x, w.position[1] - y) for _, _, x, y in wheels.unwrapped.track)
+                           for w in car.wheels]
+        assert info_w["penalty"] == pytest.approx(np.mean(wheel_distances), rel=1e-9)
+        assert info_l["penalty"] == pytest.approx(np.log(1.0 + info["centre_distance"]), rel=1e-12)
+        previous = info["centre_distance"]
+    assert previous > 1.0  # the car left the centreline: the penalties were not all ≈ 0
+    for env in envs:
+        env.close()
+
+
+def test_only_the_learners_environment_takes_the_authors_reward():
+    p = Params()
+    authors = dataclasses.replace(p, env=dataclasses.replace(p.env, penalty_mode="wheels", penalty_double_count=True))
+    task = TASKS["carracing"]
+    learner, evaluation = task.make_env(authors, learner=True), task.make_env(authors)
+    for env, expected in ((learner, ("wheels", True)), (evaluation, ("hull", False))):
+        penalty = find_wrapper(env, CentrelinePenalty)
+        assert (penalty.mode, penalty.double_count) == expected
+        env.close()
 
 
 def test_steering_shift_applies_exactly_after_n_steps_across_episodes():

@@ -34,8 +34,9 @@ def test_the_modified_return_is_rescored_at_other_penalty_scales_from_the_same_e
     runs = [{"cell": "lru", "mode": [{"return": 600.0, "return_standard": 850.0}, {"return": 400.0, "return_standard": 900.0}]}]
     summary, lines = clone_study.rescored_lines(runs, ["lru", "ctrnn"], 0.1)
     at = summary["lru/mode_median_return_at_k"]
-    assert at == pytest.approx({"0.1": 500.0, "0.05": 687.5, "0.02": 800.0, "0.0": 875.0})
-    assert lines[-1] == "| lru | 500.0 | 687.5 | 800.0 | 875.0 |" and "ctrnn/mode_median_return_at_k" not in summary
+    assert at == pytest.approx({"0.1": 500.0, "0.2": 125.0, "0.05": 687.5, "0.02": 800.0, "0.0": 875.0})
+    assert lines[-1] == "| lru | 500.0 | 125.0 | 687.5 | 800.0 | 875.0 |"
+    assert "ctrnn/mode_median_return_at_k" not in summary
 
 
 def test_a_run_without_its_checkpoint_is_made_again(tmp_path):

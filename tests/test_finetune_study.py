@@ -30,6 +30,7 @@ def test_the_study_fine_tunes_every_clone_writes_its_table_resumes_and_refuses_a
             "--set", "finetune.laps=2", "--set", "finetune.delay_steps=0"]
     finetune_study.main([*argv, "--seeds", "0"])
     first = json.loads((tmp_path / "out" / "runs" / "lru_0.json").read_text())
+    assert "eval_returns" not in first["laps"][0]  # the study evaluates after the laps, unless asked
     capsys.readouterr()
     finetune_study.main([*argv, "--seeds", "0", "1"])  # resumes: only the seed not run yet
     assert "(1 runs, 1 jobs)" in capsys.readouterr().out
@@ -40,6 +41,9 @@ def test_the_study_fine_tunes_every_clone_writes_its_table_resumes_and_refuses_a
         assert run["before"][0]["steps"] == 6 and run["laps"][-1]["mean_param_distance"] > 0  # the actor moved
     table = (tmp_path / "out" / "finetune_study.md").read_text()
     assert table.splitlines()[2].startswith("| lru |") and "of 2" in table and "787.8 ± 58.9" in table
+    assert "| lru | 0.2 |" in table and "| the scripted expert | 0.2 |" in table and "| — |" in table
+    drivers = json.loads((tmp_path / "out" / "scripted_drivers.json").read_text())
+    assert [r["frames"] for r in drivers["expert"]] == [6]  # one lap_steps episode per evaluation track
     assert plt.imread(tmp_path / "out" / "finetune_study.png").shape[:2] == (418, 1210)  # boxes and laps
     settings = json.loads((tmp_path / "out" / "settings.json").read_text())
     assert settings["params"]["finetune"]["sigma_max"] == 0.1 and settings["params"]["env"]["eval_every_lap"] is False
@@ -47,10 +51,15 @@ def test_the_study_fine_tunes_every_clone_writes_its_table_resumes_and_refuses_a
         finetune_study.main([*argv, "--seeds", "0", "--set", "finetune.actor_lr=1e-3"])
     with pytest.raises(SystemExit, match="other settings"):
         finetune_study.main([*argv, "--seeds", "0", "--noise-seed-offset", "7"])
-    replicate = [*argv[:5], str(tmp_path / "replicate"), *argv[6:], "--seeds", "0", "--noise-seed-offset", "7"]
-    finetune_study.main(replicate)  # the same clone on the same track, other action noise
+    replicate = [*argv[:5], str(tmp_path / "replicate"), *argv[6:], "--seeds", "0", "--noise-seed-offset", "7",
+                 "--eval-every-lap"]
+    finetune_study.main(replicate)  # the same clone on the same track, other action noise, every lap evaluated
     again = json.loads((tmp_path / "replicate" / "runs" / "lru_0.json").read_text())
     assert again["before"] == first["before"] and again["laps"][0]["return"] != first["laps"][0]["return"]
+    last = again["laps"][-1]
+    assert last["eval_returns"] == [e["return"] for e in again["after"]]  # lap 10's evaluation is the one after
+    assert last["eval_return_standard"] == [e["return_standard"] for e in again["after"]]
+    assert "| — |" not in (tmp_path / "replicate" / "finetune_study.md").read_text()
     assert json.loads((tmp_path / "replicate" / "settings.json").read_text())["noise_seed_offset"] == 7
     with pytest.raises(SystemExit):
         finetune_study.main([*argv[:2], "--checkpoints", str(tmp_path / "nowhere"), *argv[4:], "--seeds", "0"])
@@ -163,6 +172,32 @@ def test_before_and_after_are_rescored_at_other_penalty_scales_without_the_diver
     assert summary["lru"]["0.1"] == pytest.approx({"before": 400.0, "after": 550.0})
     assert summary["lru"]["0.0"] == {"before": 500.0, "after": 600.0} and "ctrnn" not in summary
     assert lines[3].startswith("| cell | k = 0.02 | k = 0.1 |") and lines[-1].startswith("| lru | 480.0 → 590.0 | 400.0 → 550.0 |")
+
+
+def test_the_reporting_table_shows_lap_10_and_the_best_lap_at_ours_and_the_authors_k_beside_the_drivers():
+    """k' = 0.2 doubles the penalty (standard − return); the best lap is the lap whose mean over the tracks is highest,
+    chosen at each k' (here lap 0 at k = 0.1, lap 1 at k = 0.2, where its smaller penalty wins); lap 10 is the last."""
+    ep = lambda ret, std: {"return": ret, "return_standard": std}
+    lap = lambda rets, stds: {"eval_returns": rets, "eval_return_standard": stds}
+    runs = [{"cell": "lru", "seed": 0, "before": [ep(100.0, 300.0), ep(200.0, 300.0)],
+             "after": [ep(300.0, 400.0), ep(250.0, 400.0)],
+             "laps": [lap([500.0, 500.0], [900.0, 900.0]), lap([450.0, 450.0], [500.0, 500.0]),
+                      lap([300.0, 250.0], [400.0, 400.0])]},
+            {"cell": "lru", "seed": 1, "before": [ep(0.0, 0.0)], "diverged": "lap 0 diverged (…)"}]
+    drivers = {"average-human": [ep(450.0, 700.0), ep(460.0, 720.0), ep(650.0, 900.0)],
+               "expert": [ep(790.0, 890.0), ep(800.0, 900.0), ep(850.0, 930.0)]}
+    summary, lines = finetune_study.reporting_lines(runs, ["lru", "ctrnn"], 0.1, "rtrrl", drivers)
+    ours, authors = summary["lru"]["0.1"], summary["lru"]["0.2"]
+    assert ours == {"median_before": 150.0, "median_lap_10": 275.0, "delta_paired_lap_10": 125.0,
+                    "episodes_improved_lap_10": 2, "median_best_lap": 500.0, "delta_paired_best_lap": 350.0,
+                    "episodes_improved_best_lap": 2}
+    assert authors["median_before"] == pytest.approx(0.0) and authors["median_lap_10"] == pytest.approx(150.0)
+    assert authors["median_best_lap"] == pytest.approx(400.0)  # lap 1: 500 − 2·50 beats lap 0's 900 − 2·400
+    assert summary["average-human"] == {"0.1": 460.0, "0.2": pytest.approx(200.0)} and "ctrnn" not in summary
+    assert lines[5].startswith("| lru | 0.1 | 150.0 [125.0, 175.0] | 275.0 [262.5, 287.5] | 500.0 [500.0, 500.0] |")
+    assert lines[-4].startswith("| the demonstrator | 0.1 | | 460.0 (450 / 460 / 650) |")
+    without = [{**runs[0], "laps": [{"eval_returns": [1.0, 2.0]}]}]  # laps not evaluated with standard returns
+    assert "—" in finetune_study.reporting_lines(without, ["lru"], 0.1, "rtrrl", drivers)[1][5]
 
 
 def test_a_study_made_before_a_setting_existed_resumes_at_that_settings_default(tmp_path):

@@ -30,5 +30,5 @@ def test_the_table_rescores_each_scale_and_counts_the_episodes_that_less_gas_win
                                          "1.0": [ep(0.0, 400.0), ep(50.0, 450.0)]}}]
     lines = pedal_scaling.table(runs, [0.5, 1.0], 0.1)
     half, full = lines[2].split(" | "), lines[3].split(" | ")
-    assert half[2:4] == ["25.0", "125.0"]  # medians at k = 0.1 and (rescored) k = 0.05
+    assert half[2:5] == ["25.0", "-175.0", "125.0"]  # medians at k = 0.1 and (rescored) k = 0.2, 0.05
     assert half[-3] == "1 of 2" and full[-3] == "" and full[2] == "25.0" and full[-1] == "0% |"

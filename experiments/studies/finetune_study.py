@@ -37,6 +37,7 @@ from tqdm import tqdm
 from experiments.common import exit_unless_clones, pinned_pool, study_params
 from experiments.profiles import add_profile_argument
 from experiments.studies.study_folder import (
+    OURS_AND_AUTHORS,
     check_clone,
     check_resumable,
     load_runs,
@@ -51,6 +52,7 @@ from rtrrl.cells import CELLS
 from rtrrl.cli import add_params_arguments
 from rtrrl.comparison import paired_change
 from rtrrl.config import Params, params_to_dict
+from rtrrl.envs.carracing import rescored_return
 from rtrrl.paper import CARRACING_AFTER_FINETUNING, CARRACING_SHIFT
 from rtrrl.recovery import recovered, shift_milestones
 from rtrrl.tasks import DEFAULT_TASK, TASKS
@@ -142,6 +144,118 @@ def rescored_lines(runs: list[dict], cells: list[str], k: float) -> tuple[dict, 
     return summary, lines
 
 
+def lap_returns(run: dict, k: float, k_other: float) -> np.ndarray | None:
+    """(laps, episodes): the mode's evaluation after each lap (params `env.eval_every_lap`), rescored from the study's
+    k to `k_other`; None for a run whose laps were not evaluated (or were, before the standard returns were kept)."""
+    laps = run.get("laps") or []
+    if not laps or any("eval_return_standard" not in lap for lap in laps):
+        return None
+    return np.array([rescored_return(np.asarray(lap["eval_return_standard"]), np.asarray(lap["eval_returns"]), k,
+                                     k_other) for lap in laps])
+
+
+def best_lap(run: dict, k: float, k_other: float) -> list[float] | None:
+    """The evaluation episodes of the run's best lap at `k_other`: the lap after which the mode's mean over the
+    evaluation tracks was highest, as the authors' trainer reports its best evaluation (chosen on the evaluation
+    tracks themselves, so it is an optimistic number); None without per-lap evaluations."""
+    per_lap = lap_returns(run, k, k_other)
+    return None if per_lap is None else per_lap[int(np.argmax(per_lap.mean(axis=1)))].tolist()
+
+
+def rescored_episodes(episodes: list[dict], k: float, k_other: float) -> np.ndarray:
+    """The episodes' returns (made at k) at `k_other` (`rtrrl.envs.carracing.rescored_return`)."""
+    standard, modified = (np.array([e[key] for e in episodes]) for key in ("return_standard", "return"))
+    return rescored_return(standard, modified, k, k_other)
+
+
+def scripted_reference(params: Params, out: Path) -> dict[str, list[dict]]:
+    """The scripted demonstrator (the average human of the demonstrations, `demos.driver_seed`) and the scripted
+    expert on the evaluation tracks, one `lap_steps` episode each (`rtrrl.envs.drivers.drive`, our reward at
+    `env.penalty_k`); kept in OUT/scripted_drivers.json, so a study drives them once."""
+    from rtrrl.envs.carracing import make_carracing
+    from rtrrl.envs.drivers import DRIVERS, drive
+
+    path = out / "scripted_drivers.json"
+    if path.exists():
+        return json.loads(path.read_text())
+    e = params.env
+    env = make_carracing(e.penalty_k, renderer=e.renderer, max_episode_steps=e.lap_steps)
+    rows = {name: [drive(env, DRIVERS[name](params.demos.driver_seed), track, frames=e.lap_steps)
+                   for track in e.eval_tracks] for name in ("average-human", "expert")}
+    env.close()
+    path.write_text(json.dumps(rows, indent=1))
+    return rows
+
+
+def reporting_lines(runs: list[dict], cells: list[str], k: float, algo: str, drivers: dict) -> tuple[dict, list[str]]:
+    """The table at ours and the authors' penalty scale (`OURS_AND_AUTHORS`, rescored from the same episodes): per
+    cell and k', the clone, the mode after lap 10 (the last lap) and after the best lap (`best_lap`), the paired
+    changes, the paper's numbers; then the scripted demonstrator and expert at the same k'. Diverged runs are left
+    out; "—" where the runs' laps were not evaluated."""
+    mean_sd = lambda cell: "{:.1f} ± {:.1f}".format(*CARRACING_AFTER_FINETUNING[algo.upper()][cell])
+    lines = ["", "Ours (k = 0.1) and the authors' effective scale (k = 0.2: their code counts k = 0.1 twice), lap 10 "
+             "and the best lap (the authors report their best evaluation), from the same episodes:", "",
+             "| cell | k | before (mode) | lap 10 | best lap | paired Δ, lap 10 (rose) | paired Δ, best lap (rose) "
+             "| paper after (mean ± std) |", "|---|---|---|---|---|---|---|---|"]
+    summary = {}
+    for cell in cells:
+        mine = [r for r in runs if r["cell"] == cell and "diverged" not in r]
+        if not mine:
+            continue
+        for kk in OURS_AND_AUTHORS:
+            before, after = (np.concatenate([rescored_episodes(r[when], k, kk) for r in mine])
+                             for when in ("before", "after"))
+            bests = [best_lap(r, k, kk) for r in mine]
+            best = None if any(b is None for b in bests) else np.concatenate(bests)
+            paired, rose = paired_change(before, after)
+            row = {"median_before": float(np.median(before)), "median_lap_10": float(np.median(after)),
+                   "delta_paired_lap_10": paired, "episodes_improved_lap_10": rose}
+            cells_best = ["—", "—"]
+            if best is not None:
+                paired_best, rose_best = paired_change(before, best)
+                row |= {"median_best_lap": float(np.median(best)), "delta_paired_best_lap": paired_best,
+                        "episodes_improved_best_lap": rose_best}
+                cells_best = [quartiles(best), f"{paired_best:+.1f} ({rose_best} of {len(best)})"]
+            summary.setdefault(cell, {})[str(kk)] = row
+            lines.append(f"| {cell} | {kk:g} | {quartiles(before)} | {quartiles(after)} | {cells_best[0]} | "
+                         f"{paired:+.1f} ({rose} of {len(after)}) | {cells_best[1]} | {mean_sd(cell)} |")
+    for name, label in (("average-human", "the demonstrator"), ("expert", "the scripted expert")):
+        for kk in OURS_AND_AUTHORS:
+            returns = rescored_episodes(drivers[name], k, kk)
+            summary.setdefault(name, {})[str(kk)] = float(np.median(returns))
+            lines.append(f"| {label} | {kk:g} | | {np.median(returns):.1f} ("
+                         + " / ".join(f"{x:.0f}" for x in returns) + ") | | | | |")
+    return summary, lines
+
+
+def driving_lines(runs: list[dict], cells: list[str]) -> tuple[dict, list[str]]:
+    """What the policy does, before → after (the mode's evaluation episodes, median over seeds × tracks): speed,
+    distance from the centreline, time off the road, the model's σ per action dimension (steer, gas, brake); and the
+    behaviour policy's mean σ in the last lap (capped by `finetune.sigma_max`)."""
+    lines = ["", "What the mode does, before → after (median over the evaluation episodes), and the behaviour "
+             "policy's σ in the last fine-tuning lap:", "",
+             "| cell | speed | centreline distance | off road | model σ (steer, gas, brake) | behaviour σ, last lap |",
+             "|---|---|---|---|---|---|"]
+    summary = {}
+    for cell in cells:
+        mine = [r for r in runs if r["cell"] == cell and "after" in r]
+        if not mine:
+            continue
+        episodes = {when: [e for r in mine for e in r[when]] for when in ("before", "after")}
+        behaviour = [float(np.median([r["laps"][-1].get(f"mean_sigma_{i}", np.nan) for r in mine])) for i in range(3)]
+        row = {key: {when: float(np.median([e[key] for e in eps])) for when, eps in episodes.items()}
+               for key in ("mean_speed", "mean_centre_distance", "off_road_fraction")}
+        sigma = {when: np.median([e["sigma"] for e in eps], axis=0).tolist() for when, eps in episodes.items()}
+        row |= {"sigma": sigma, "behaviour_sigma": behaviour}
+        summary[cell] = row
+        arrows = [f"{row[key]['before']:{fmt}} → {row[key]['after']:{fmt}}" for key, fmt in
+                  (("mean_speed", ".1f"), ("mean_centre_distance", ".2f"), ("off_road_fraction", ".2f"))]
+        sigmas = " → ".join(", ".join(f"{x:.2f}" for x in row["sigma"][w]) for w in ("before", "after"))
+        lines.append(f"| {cell} | " + " | ".join(arrows) + f" | {sigmas} | " + ", ".join(f"{x:.3f}" for x in behaviour)
+                     + " |")
+    return summary, lines
+
+
 def behaviour_lines(runs: list[dict], params: Params) -> tuple[dict, list[str]]:
     """Does fine-tuning help where the clone's own samples drive? Per run: its fine-tuning track, the mean return
     and off-road fraction of the laps before the actor learns (`first_learning_lap`; lap 0 without a delay),
@@ -221,6 +335,11 @@ def figure(runs: list[dict], cells: list[str], shift: bool, title: str, path: Pa
         curves = [np.array([lap["return"] for lap in r["laps"]]) for r in done if r["cell"] == cell]
         if curves:
             band_plot(laps, curves, cell, marker=".")
+        evaluated = [[np.mean(lap["eval_returns"]) for lap in r["laps"]] for r in done if r["cell"] == cell
+                     and all("eval_returns" in lap for lap in r["laps"])]
+        if evaluated and not shift:  # the mode on the evaluation tracks after each lap, median over the seeds
+            per_lap = np.median(evaluated, axis=0)
+            laps.plot(np.arange(len(per_lap)), per_lap, linestyle="--", label=f"{cell}, mode (evaluation)")
     shifted = [i for r in done for i, lap in enumerate(r["laps"]) if lap.get("steering_shifted", 0) >= lap["steps"]]
     if shifted:
         laps.axvline(min(shifted), color="grey", linestyle="--", label="first shifted lap")
@@ -289,6 +408,11 @@ def main(argv=None):
         for cell, medians in rescored.items():
             summary[cell]["median_at_k"] = medians
         table = "\n".join([table, *lines])
+    if not args.shift and k > 0:
+        drivers = scripted_reference(args.params, args.out)
+        summary["reporting"], lines = reporting_lines(runs, args.cells, k, args.algo, drivers)
+        summary["driving"], more = driving_lines(runs, args.cells)
+        table = "\n".join([table, *lines, *more])
     if not args.shift and args.algo == "rtrrl":
         summary["behaviour"], lines = behaviour_lines(runs, args.params)
         table = "\n".join([table, *lines])

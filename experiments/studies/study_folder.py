@@ -10,8 +10,12 @@ import numpy as np
 
 from rtrrl.envs.carracing import rescored_return
 
-#: The CarRacing penalty scales k at which a study re-reads its episodes (the paper gives no k).
-PENALTY_SCALES = (0.1, 0.05, 0.02, 0.0)
+#: The CarRacing penalty scales k at which a study re-reads its episodes (the paper gives no k): ours, the authors'
+#: effective one (their code counts k = 0.1 twice: `rtrrl.envs.carracing.CentrelinePenalty`'s double_count), and
+#: smaller ones down to the standard reward.
+PENALTY_SCALES = (0.1, 0.2, 0.05, 0.02, 0.0)
+#: Ours and the authors' effective k: every table of a fine-tuning study shows both.
+OURS_AND_AUTHORS = (0.1, 0.2)
 
 
 def with_added_defaults(stored, now, defaults):

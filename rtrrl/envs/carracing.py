@@ -1,7 +1,9 @@
 """CarRacing-v3 for the paper's simulation experiment (docs/design.md § Tasks).
 
 * `CentrelinePenalty`: r' = r − k · min_i ‖p_car − c_i‖ with c_i the track keypoints (x, y) of
-  `env.unwrapped.track`; `info` keeps the standard reward, the modified reward and the distance.
+  `env.unwrapped.track`; `info` keeps the standard reward, the modified reward and the distance. Its options
+  are the authors' rewards (`PENALTY_MODES`, `double_count`; params `env.penalty_mode`, `env.penalty_double_count`,
+  which only the learners' environment takes: evaluations always score ours).
 * `SteeringShift`: adds δ_s to the steering command once N_s environment steps have passed (counted over
   all episodes), clipped to [−1, 1].
 * `PotentialShaping` (optional, params `env.tile_shaping`): potential-based shaping of the tile reward for the
@@ -57,24 +59,62 @@ def rescored_return(standard, modified, k: float, k_other: float):
     return standard - (k_other / k) * (standard - modified)
 
 
+#: What the penalty p_t charges (k per unit): the hull's distance from the nearest keypoint (ours, and the paper's
+#: text), the mean over the four wheels of each one's distance from its nearest keypoint, or log(1 + the hull's).
+#: The last two are versions of the authors' `carracing_penalty.py` (FranzKnut/jax_rl_util), with c = 0.01 for
+#: the wheels'.
+PENALTY_MODES = ("hull", "wheels", "log")
+
+
+def nearest_distance(keypoints: np.ndarray, point) -> float:
+    return float(np.min(np.linalg.norm(keypoints - np.asarray(point, np.float64), axis=1)))
+
+
 class CentrelinePenalty(gym.Wrapper):
-    def __init__(self, env: gym.Env, k: float = 0.1):
+    """r'_t = r_t − k·p_t, p_t the distance of `mode` (`PENALTY_MODES`); info["centre_distance"] is always the hull's.
+
+    `double_count` is the authors' mechanism: after the step it also subtracts k·p_t from the environment's own
+    cumulative `reward`, which gymnasium's next step turns into step_reward = r_{t+1} − k·p_t, so every penalty is
+    counted twice, r'_t = r_t − k·p_t − k·p_{t−1} (k_eff ≈ 2k; p_{−1} = 0, and the last step's penalty only once).
+    The frames' score display shows the penalised sum, as theirs did. Gymnasium's step that leaves the playfield
+    pays −100 whatever its sum, so there r'_t = −100 − k·p_t. info["reward_standard"] stays the tile reward."""
+
+    def __init__(self, env: gym.Env, k: float = 0.1, mode: str = "hull", double_count: bool = False):
         super().__init__(env)
         if k < 0:
             raise ValueError(f"centreline penalty k must be ≥ 0, got {k}")
-        self.k = k
-        self._keypoints = None
+        if mode not in PENALTY_MODES:
+            raise ValueError(f"penalty mode must be one of {PENALTY_MODES}, got {mode!r}")
+        self.k, self.mode, self.double_count = k, mode, double_count
+        self._keypoints, self._pending = None, 0.0
 
     def reset(self, **kwargs):
         obs, info = self.env.reset(**kwargs)
-        self._keypoints = track_keypoints(self.env)
+        self._keypoints, self._pending = track_keypoints(self.env), 0.0
         return obs, info
+
+    def penalty(self, hull_distance: float) -> float:
+        """p_t of the mode, from the hull's distance (the wheels' are read off the car)."""
+        if self.mode == "hull":
+            return hull_distance
+        if self.mode == "log":
+            return float(np.log1p(hull_distance))
+        wheels = self.env.unwrapped.car.wheels
+        return float(np.mean([nearest_distance(self._keypoints, w.position) for w in wheels]))
 
     def step(self, action):
         obs, reward, terminated, truncated, info = self.env.step(action)
-        distance = float(np.min(np.linalg.norm(self._keypoints - car_position(self.env), axis=1)))
-        modified = float(reward) - self.k * distance
-        info = {**info, "reward_standard": float(reward), "reward_modified": modified, "centre_distance": distance}
+        distance = nearest_distance(self._keypoints, car_position(self.env))
+        p = self.penalty(distance)
+        standard = float(reward)
+        if self.double_count:
+            left_playfield = terminated and info.get("lap_finished") is False  # step_reward = −100, no difference taken
+            standard = standard if left_playfield else standard + self._pending
+            self.env.unwrapped.reward -= self.k * p  # counted again in the next step's difference
+            self._pending = self.k * p
+        modified = float(reward) - self.k * p
+        info = {**info, "reward_standard": standard, "reward_modified": modified, "centre_distance": distance,
+                "penalty": p}
         return obs, modified, terminated, truncated, info
 
 
@@ -153,8 +193,11 @@ def make_carracing(
     max_episode_steps: int = 1000,
     renderer: str = "fast",
     shaping_gamma: float | None = None,
+    penalty_mode: str = "hull",
+    penalty_double_count: bool = False,
 ) -> gym.Env:
-    """`shaping_gamma`: wrap in `PotentialShaping` (of the tile reward) with this γ; None: no shaping."""
+    """`shaping_gamma`: wrap in `PotentialShaping` (of the tile reward) with this γ; None: no shaping.
+    `penalty_mode`, `penalty_double_count`: `CentrelinePenalty`'s (the authors' rewards)."""
     if renderer not in RENDERERS:
         raise ValueError(f"renderer must be 'fast' (rtrrl.envs.fast_carracing) or 'stock', got {renderer!r}")
     if renderer == "fast":  # the same frames, ≈ 3× faster steps; importing registers the id
@@ -162,7 +205,7 @@ def make_carracing(
     else:
         env_id = "CarRacing-v3"
     env = gym.make(env_id, render_mode=render_mode, max_episode_steps=max_episode_steps)
-    env = CentrelinePenalty(ClipToBox(env), penalty_k)
+    env = CentrelinePenalty(ClipToBox(env), penalty_k, penalty_mode, penalty_double_count)
     if shaping_gamma is not None:
         env = PotentialShaping(env, shaping_gamma)
     if shift_delta != 0.0:

@@ -230,12 +230,14 @@ def reporting_lines(runs: list[dict], cells: list[str], k: float, algo: str, dri
 
 def driving_lines(runs: list[dict], cells: list[str]) -> tuple[dict, list[str]]:
     """What the policy does, before → after (the mode's evaluation episodes, median over seeds × tracks): speed,
-    distance from the centreline, time off the road, the model's σ per action dimension (steer, gas, brake); and the
-    behaviour policy's mean σ in the last lap (capped by `finetune.sigma_max`)."""
-    lines = ["", "What the mode does, before → after (median over the evaluation episodes), and the behaviour "
-             "policy's σ in the last fine-tuning lap:", "",
-             "| cell | speed | centreline distance | off road | model σ (steer, gas, brake) | behaviour σ, last lap |",
-             "|---|---|---|---|---|---|"]
+    distance from the centreline, time off the road, the model's σ per action dimension (steer, gas, brake); the
+    behaviour policy's mean σ in the last lap (capped by `finetune.sigma_max`); and the critic's mean TD error over
+    the laps in which the actor learned (its sign is the direction of the reparameterised score's drift)."""
+    lines = ["", "What the mode does, before → after (median over the evaluation episodes), the behaviour "
+             "policy's σ in the last fine-tuning lap, and the mean TD error of the laps the actor learned in "
+             "(median over the runs):", "",
+             "| cell | speed | centreline distance | off road | model σ (steer, gas, brake) | behaviour σ, last lap "
+             "| mean δ |", "|---|---|---|---|---|---|---|"]
     summary = {}
     for cell in cells:
         mine = [r for r in runs if r["cell"] == cell and "after" in r]
@@ -243,16 +245,19 @@ def driving_lines(runs: list[dict], cells: list[str]) -> tuple[dict, list[str]]:
             continue
         episodes = {when: [e for r in mine for e in r[when]] for when in ("before", "after")}
         behaviour = [float(np.median([r["laps"][-1].get(f"mean_sigma_{i}", np.nan) for r in mine])) for i in range(3)]
+        per_run = [[lap["mean_td_error"] for lap in r.get("laps", []) if lap.get("mean_lr_actor", 0.0) > 0.0]
+                   for r in mine]
+        td = float(np.median([np.mean(v) for v in per_run if v])) if any(per_run) else float("nan")
         row = {key: {when: float(np.median([e[key] for e in eps])) for when, eps in episodes.items()}
                for key in ("mean_speed", "mean_centre_distance", "off_road_fraction")}
         sigma = {when: np.median([e["sigma"] for e in eps], axis=0).tolist() for when, eps in episodes.items()}
-        row |= {"sigma": sigma, "behaviour_sigma": behaviour}
+        row |= {"sigma": sigma, "behaviour_sigma": behaviour, "mean_td_error_learning": td}
         summary[cell] = row
         arrows = [f"{row[key]['before']:{fmt}} → {row[key]['after']:{fmt}}" for key, fmt in
                   (("mean_speed", ".1f"), ("mean_centre_distance", ".2f"), ("off_road_fraction", ".2f"))]
         sigmas = " → ".join(", ".join(f"{x:.2f}" for x in row["sigma"][w]) for w in ("before", "after"))
         lines.append(f"| {cell} | " + " | ".join(arrows) + f" | {sigmas} | " + ", ".join(f"{x:.3f}" for x in behaviour)
-                     + " |")
+                     + f" | {td:+.3f} |")
     return summary, lines
 
 

@@ -8,7 +8,8 @@ median of after − before, and how many episodes rose), the median |after_A −
 ended higher than A, and in how many the two changes have the same sign. Run on two replicates of one recipe
 (B made with `finetune_study.py --noise-seed-offset N`: other action noise, the same clone and track) it
 measures the noise floor: what two draws of the same recipe disagree by. Run on two recipes it says whether
-their difference is larger than that. A second table says what changed in the driving: per cell and study, the
+their difference is larger than that. The table is given at the studies' k and again, from the same episodes, at
+the authors' effective k = 0.2. A second table says what changed in the driving: per cell and study, the
 median over the episodes of after − before in speed, standard return, distance from the centreline and the
 fraction of steps off the road.
 """
@@ -21,8 +22,11 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments.studies.study_folder import load_runs
+from experiments.studies.study_folder import OURS_AND_AUTHORS, load_runs
 from rtrrl.comparison import paired_change
+from rtrrl.envs.carracing import rescored_return
+
+AUTHORS_K = OURS_AND_AUTHORS[1]
 
 CELLS = ("ctrnn", "lru", "lrcssm")
 
@@ -90,6 +94,17 @@ def compare(a: list[dict], b: list[dict], cells=CELLS) -> tuple[dict, list[str]]
     return summary, lines
 
 
+def at_scale(runs: list[dict], k: float, k_other: float) -> list[dict]:
+    """The runs with every evaluation episode's return (made at k) rescored to `k_other` (the same episodes)."""
+    rescore = lambda e: {**e, "return": float(rescored_return(e["return_standard"], e["return"], k, k_other))}
+    return [{**r, **{when: [rescore(e) for e in r[when]] for when in ("before", "after") if when in r}} for r in runs]
+
+
+def study_k(folder: Path) -> float:
+    """The penalty scale k a study's episodes were scored at (its settings.json)."""
+    return float(json.loads((folder / "settings.json").read_text())["params"]["env"]["penalty_k"])
+
+
 def finished_runs(folder: Path, seeds: list[int]) -> list[dict]:
     """The runs that `folder` holds (a study may have run only some cells)."""
     if not (runs := load_runs(folder, CELLS, seeds, finished_only=True)):
@@ -108,6 +123,11 @@ def main(argv=None):
     summary, lines = compare(*runs)
     print(f"A: {args.a}\nB: {args.b}\n")
     print("\n".join(lines))
+    ks = {study_k(folder) for folder in (args.a, args.b)}
+    if len(ks) == 1 and (k := ks.pop()) > 0 and AUTHORS_K != k:
+        summary[f"at_k_{AUTHORS_K}"], lines = compare(*(at_scale(r, k, AUTHORS_K) for r in runs))
+        print(f"\nThe same episodes at the authors' effective k = {AUTHORS_K}:\n")
+        print("\n".join(lines))
     print("\nWhat changed in the driving (median over the episodes of after − before):\n")
     print("\n".join(driving_lines(*runs)))
     if args.out:

@@ -51,6 +51,8 @@ finetune:         # the paper's RTRRL table
   adam: false         # both networks: Adam's normalisation of the ascent direction (true) or plain SGD
   sigma_max: null     # sigma cap of the behaviour policy while fine-tuning (RTRRL and PPO); null: the model's
   noise_correlation: 0.0  # rho of RTRRL's AR(1) exploration noise within an episode (0: white, the paper's)
+  score: textbook     # RTRRL's actor gradient: textbook (the score of the sample taken) or reparam (the authors' code's)
+  encoder: frozen     # RTRRL fine-tunes the CNN encoder too (tuned; its gradient truncated to the current step) or not
 ppo:              # the PPO baseline on the same checkpoints, laps and evaluation; gamma, lam (GAE), learning
   clip: 0.2       # rates, entropy and penalty are finetune's ("the same hyperparameters")
   epochs: 4       # passes over each lap's rollout

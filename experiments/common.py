@@ -19,7 +19,12 @@ RENDERER_FLAG = Flag("--renderer", "env.renderer", "CarRacing renderer: fast (ou
 EVENT_FRAME_FLAG = Flag("--event-frame-every", "linetracking.event_frame_every", "log every N-th event frame (0: none)")
 PENALTY_K_FLAG = Flag("--penalty-k", "env.penalty_k", "centreline penalty factor k")
 ENV_FLAGS = {
-    "CarRacing": [PENALTY_K_FLAG, Flag("--lap-steps", "env.lap_steps", "step limit of one lap (episode)"), RENDERER_FLAG,
+    "CarRacing": [PENALTY_K_FLAG,
+                  Flag("--penalty-mode", "env.penalty_mode", "the learners' centreline penalty: the hull's distance "
+                       "(ours), the mean wheel distance or log(1 + the hull's) (the authors' versions)"),
+                  Flag("--penalty-double-count", "env.penalty_double_count", "the learners' penalty counted twice, as "
+                       "the authors' code does (evaluations count it once)"),
+                  Flag("--lap-steps", "env.lap_steps", "step limit of one lap (episode)"), RENDERER_FLAG,
                   Flag("--tile-shaping", "env.tile_shaping", "learners add potential-based shaping of the tile reward "
                        "(returns and logs stay the environment's)"),
                   Flag("--eval-every-lap", "env.eval_every_lap", "fine-tuning evaluates the mode on the evaluation "
@@ -48,6 +53,10 @@ FINETUNE_FLAGS = [
     SIGMA_MAX_FLAG,
     Flag("--noise-correlation", "finetune.noise_correlation", "ρ of RTRRL's AR(1) exploration noise within an "
          "episode (a deviation lasts ≈ 1/(1 − ρ) steps; each sample keeps its σ); 0: white noise"),
+    Flag("--score", "finetune.score", "RTRRL's actor gradient of log π: textbook (the score of the sample taken) or "
+         "reparam (the authors': at the reparameterised sample, its noise held fixed)"),
+    Flag("--encoder", "finetune.encoder", "RTRRL fine-tunes the CNN encoder too (tuned: the gradient of log π and v̂ "
+         "through the current frame) or not (frozen)"),
 ]
 PPO_FLAGS = [
     Flag("--clip", "ppo.clip", "ε of the clipped probability ratio"),

@@ -20,6 +20,12 @@ With `noise_correlation` ρ > 0 the exploration noise is AR(1) within an episode
 depends on z_{t−1} too, and ∇θ_A log π is the sum of the scores through both steps' traces: still the exact
 score of the episode's action sequence (tests/test_agent_traces.py against BPTT).
 
+With `score="reparam"` (the authors' code) e_A accumulates ∇θ_A log π(μ_t(θ) + σ_t(θ) ε_t | h_A,t) instead, the
+executed sample's noise ε_t = (u_t − μ_t)/σ_t held fixed (`TanhGaussian.reparam_log_prob`; under AR(1) noise its
+residual is fixed too, so it flows through step t's traces alone). With an `EncodedNet` actor
+(`rtrrl.encoded`) the networks take frames and tune their encoders (the critic a copy of the actor's), the
+encoder's gradient truncated to the current step.
+
 The anchor term (β_π > 0) keeps the behaviour, not only the parameters, near the clone: π_pre is the
 pretrained actor run on the same inputs with its own recurrent state, and KL is taken per step at h_A,t.
 
@@ -46,6 +52,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from rtrrl.encoded import EncodedNet, encoded
 from rtrrl.flat import Buffers, Flattener
 from rtrrl.guard import FiniteGuard, GuardState, all_finite
 from rtrrl.model import build_network
@@ -58,6 +65,10 @@ PyTree = Any
 #: Names of the per-step metrics vector returned by `step`.
 #: The first per-step metrics of every agent; `Agent.metric_names` appends σ per action dimension.
 STEP_METRICS = ("td_error", "value", "entropy", "skipped", "restored", "lr_actor", "done", "param_distance")
+#: The actor's gradient of log π: "textbook", the score ∇θ log π(u_t | h_t) with the sample u_t held constant, or
+#: "reparam", the authors': ∇θ log π(μ_t(θ) + σ_t(θ)·ε_t | h_t) with the executed sample's noise ε_t held fixed
+#: (`TanhGaussian.reparam_log_prob`).
+SCORES = ("textbook", "reparam")
 
 
 @dataclass(frozen=True)
@@ -75,6 +86,7 @@ class AgentConfig:
     sigma_max: float | None = None  # the behaviour policy's σ cap while fine-tuning (None: the model's σ_max)
     # ρ of the behaviour policy's AR(1) exploration noise (0: white; `TanhGaussian._correlated`)
     noise_correlation: float = 0.0
+    score: str = "textbook"  # the actor's ∇ log π: of the sample taken (u constant), or "reparam" (the authors')
     max_skips: int = 10
 
     def __post_init__(self):
@@ -89,6 +101,8 @@ class AgentConfig:
             raise ValueError(f"sigma_max must be > 0, got {self.sigma_max}")
         if not 0.0 <= self.noise_correlation < 1.0:
             raise ValueError(f"noise_correlation must be in [0, 1), got {self.noise_correlation}")
+        if self.score not in SCORES:
+            raise ValueError(f"score must be one of {SCORES}, got {self.score!r}")
 
 
 class Recurrent(NamedTuple):
@@ -207,6 +221,8 @@ class Agent:
         if self.config.noise_correlation > 0.0 and not self.policy.correlated_noise:
             raise ValueError(f"noise_correlation ({self.config.noise_correlation}) needs a policy with AR(1) noise; "
                              f"{type(self.policy).__name__} has none")
+        if self.config.score == "reparam" and not hasattr(self.policy, "reparam_log_prob"):
+            raise ValueError(f"score 'reparam' needs a reparameterised sample; {type(self.policy).__name__} has none")
 
     @classmethod
     def create(cls, obs_size, low, high, *, cell="lru", hidden_size=64, config=None, **cell_options):
@@ -255,8 +271,10 @@ class Agent:
         k_actor, k_critic, k_fa, k_fc, k_run = jax.random.split(key, 5)
         actor = actor if actor is not None else self.new_actor(k_actor, dtype)
         critic = self.new_critic(k_critic, dtype)
+        if isinstance(actor, EncodedNet):  # a tuned encoder: the critic tunes a copy of the actor's
+            critic = encoded(actor.encoder, critic, actor.frame_shape)
         blank = lambda net, traced=True: Recurrent(
-            net.cell.init_state(), net.cell.init_traces() if traced else None, jnp.zeros(self.obs_size, dtype),
+            net.init_state(), net.init_traces() if traced else None, jnp.zeros(net.input_shape, dtype),
             jnp.zeros(net.out_size, dtype),
         )
         i32 = lambda v: jnp.asarray(v, jnp.int32)
@@ -313,14 +331,20 @@ class Agent:
         """(∇θ_A log π(a_t | h_A,t), ∇θ_A (η_H H_t − β_π KL_t)) through the actor's traces, u_t held constant; the
         second is None when η_H = β_π = 0. KL_t = KL(π_θ(·|h_A,t) ‖ π_pre(·|h_pre,t)) (the family's `kl`)."""
         rec, u = s.actor_rec, jax.lax.stop_gradient(s.u)
-        if s.previous is None:
+        if self.config.score == "reparam":
+            # at u = μ_t + σ_t ε_t with the executed noise fixed, also under AR(1) noise (its residual is fixed too)
+            eps = jax.lax.stop_gradient(self.policy.noise(rec.z, u))
+            g_logp = self._score_gradient(s, rec, jax.grad(self.policy.reparam_log_prob)(rec.z, eps))
+        elif s.previous is None:
             g_logp = self._score_gradient(s, rec, jax.grad(self.policy.log_prob)(rec.z, u))
         else:
-            # log π(u_t | h_t, step t − 1) depends on z_{t−1} too: its gradient also flows through step t − 1's traces
+            # log π(u_t | h_t, step t − 1) depends on z_{t−1} too: its gradient also flows through step t − 1's
+            # traces (a tuned encoder's only through x_t: the truncation of `rtrrl.encoded`)
             p = s.previous
             rho = self.config.noise_correlation * p.valid
             dz_now, dz_prev = jax.grad(self.policy.correlated_log_prob, argnums=(0, 2))(rec.z, u, p.rec.z, p.u, rho)
-            g_logp = _axpy(1.0, self._score_gradient(s, p.rec, dz_prev), self._score_gradient(s, rec, dz_now))
+            g_logp = _axpy(1.0, self._score_gradient(s, p.rec, dz_prev, through_input=False),
+                           self._score_gradient(s, rec, dz_now))
         c = self.config
         if c.entropy == 0.0 and c.anchor == 0.0:
             return g_logp, None
@@ -332,9 +356,9 @@ class Agent:
         return g_logp, s.actor.grads(rec.state, rec.traces, rec.x, dz_direct, s.actor_feedback)
 
     @staticmethod
-    def _score_gradient(s: AgentState, rec: Recurrent, dz_logp: jax.Array):
+    def _score_gradient(s: AgentState, rec: Recurrent, dz_logp: jax.Array, through_input: bool = True):
         """∇θ_A of the score through `rec`'s traces, for ∂log π/∂z = `dz_logp` at `rec`."""
-        return s.actor.grads(rec.state, rec.traces, rec.x, dz_logp, s.actor_feedback)
+        return s.actor.grads(rec.state, rec.traces, rec.x, dz_logp, s.actor_feedback, through_input)
 
     def critic_gradient(self, s: AgentState):
         """∇θ_C v̂(h_C,t) through the critic's traces."""

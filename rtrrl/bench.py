@@ -111,9 +111,31 @@ def bench_cells(hidden_sizes, input_size: int, calls: int) -> list[dict]:
     return rows
 
 
-#: Agent settings timed beside the plain step: the behaviour anchor (+ the clone's forward pass) and AR(1)
-#: exploration noise (+ the score through the previous step's traces).
-VARIANT_CONFIGS = {"anchored": AgentConfig(anchor=1.0), "correlated": AgentConfig(noise_correlation=0.8)}
+#: Agent settings timed beside the plain step: the behaviour anchor (+ the clone's forward pass), AR(1)
+#: exploration noise (+ the score through the previous step's traces) and the authors' reparameterised score.
+VARIANT_CONFIGS = {"anchored": AgentConfig(anchor=1.0), "correlated": AgentConfig(noise_correlation=0.8),
+                   "reparam": AgentConfig(score="reparam")}
+#: The recommended profile's agent terms (an anchor and AR(1) noise), under which the encoder's cost is timed too.
+RECOMMENDED_TERMS = AgentConfig(anchor=0.3, noise_correlation=0.8)
+FRAME_SHAPE = (96, 96, 3)  # CarRacing's
+
+
+def encoder_latency(agent: Agent, config: AgentConfig, tuned: bool, calls: int) -> dict:
+    """The latency of `agent`'s step under `config` on CarRacing-sized frames through a CNN encoder
+    (`rtrrl.autoencoder.ConvEncoder`): frozen (inside the jitted step, as fine-tuning runs it) or `tuned`
+    (`rtrrl.encoded.EncodedNet` actor and critic, the gradient truncated to the current step)."""
+    from rtrrl.autoencoder import ConvEncoder
+    from rtrrl.encoded import encoded
+
+    variant = dataclasses.replace(agent, config=config)
+    encoder = ConvEncoder(FRAME_SHAPE, agent.obs_size, key=jax.random.PRNGKey(2))
+    actor = variant.new_actor(jax.random.PRNGKey(3))
+    actor, encode = (encoded(encoder, actor, FRAME_SHAPE), None) if tuned else (actor, lambda obs: encoder(obs))
+    state = variant.init(jax.random.PRNGKey(0), actor=actor)
+    compiled = variant.compile(state, encode=encode)
+    frame = jax.random.uniform(jax.random.PRNGKey(1), FRAME_SHAPE)
+    args = (frame, jnp.float32(0.1), jnp.bool_(False), jnp.bool_(False), frame)
+    return latency(lambda b, *a: compiled.step(b, *a)[0], compiled.pack(state), *args, calls=calls)
 
 
 def variant_latency(agent: Agent, config: AgentConfig, args, calls: int) -> dict:
@@ -154,6 +176,12 @@ def bench_agent(hidden_sizes, input_size: int, calls: int, n_vmapped: int = 5) -
             for variant, config in VARIANT_CONFIGS.items():
                 row[f"agent_step_{variant}"] = variant_latency(agent, config, args, calls)
                 row[f"{variant}_over_plain"] = row[f"agent_step_{variant}"]["median_ms"] / row["agent_step"]["median_ms"]
+            for label, config in (("", AgentConfig()), ("_recommended_terms", RECOMMENDED_TERMS)):
+                for tuned in (False, True):
+                    key = f"agent_step_encoder_{'tuned' if tuned else 'frozen'}{label}"
+                    row[key] = encoder_latency(agent, config, tuned, max(calls // 10, 20))
+                row[f"tuned_over_frozen{label}"] = (row[f"agent_step_encoder_tuned{label}"]["median_ms"]
+                                                    / row[f"agent_step_encoder_frozen{label}"]["median_ms"])
             rows.append(row)
             print(
                 f"{name:11s} H={H:4d}  agent step {row['agent_step']['median_ms']:.3f} ms "
@@ -161,7 +189,13 @@ def bench_agent(hidden_sizes, input_size: int, calls: int, n_vmapped: int = 5) -
                 f"{row[f'{n_vmapped}_separate']['median_ms']:.3f} ms   {n_vmapped} vmapped "
                 f"{row[f'{n_vmapped}_vmapped']['median_ms']:.3f} ms ({row['vmapped_over_single']:.2f}× one)   "
                 f"anchored {row['agent_step_anchored']['median_ms']:.3f} ms ({row['anchored_over_plain']:.2f}×)   "
-                f"correlated noise {row['agent_step_correlated']['median_ms']:.3f} ms ({row['correlated_over_plain']:.2f}×)",
+                f"correlated noise {row['agent_step_correlated']['median_ms']:.3f} ms ({row['correlated_over_plain']:.2f}×)   "
+                f"reparam {row['agent_step_reparam']['median_ms']:.3f} ms ({row['reparam_over_plain']:.2f}×)   "
+                f"96×96 frames, encoder frozen → tuned {row['agent_step_encoder_frozen']['median_ms']:.3f} → "
+                f"{row['agent_step_encoder_tuned']['median_ms']:.3f} ms ({row['tuned_over_frozen']:.2f}×), "
+                f"with an anchor and ρ 0.8 {row['agent_step_encoder_frozen_recommended_terms']['median_ms']:.3f} → "
+                f"{row['agent_step_encoder_tuned_recommended_terms']['median_ms']:.3f} ms "
+                f"({row['tuned_over_frozen_recommended_terms']:.2f}×)",
                 flush=True,
             )
     return rows

@@ -106,6 +106,10 @@ class FinetuneConfig:
     adam: bool = _RTRRL.actor_optimizer.adam  # both networks: Adam's normalisation of the ascent direction, else plain SGD
     sigma_max: float | None = num(_RTRRL.sigma_max, gt=TanhGaussian.sigma_min)  # σ cap of the behaviour policy; null: the model's
     noise_correlation: float = num(_RTRRL.noise_correlation, ge=0, le=0.999)  # ρ of RTRRL's AR(1) exploration noise; 0: white
+    # RTRRL's actor gradient of log π (rtrrl.agent.SCORES): the score of the sample taken, or the authors'
+    # (at the reparameterised sample); and whether it fine-tunes the CNN encoder too (rtrrl.encoded)
+    score: Literal["textbook", "reparam"] = _RTRRL.score
+    encoder: Literal["frozen", "tuned"] = "frozen"
 
     def agent_config(self) -> AgentConfig:
         """The agent's settings: one optimiser spec per network (the actor's rate on its schedule)."""
@@ -114,7 +118,7 @@ class FinetuneConfig:
             gamma=self.gamma, lambda_actor=self.lam, lambda_critic=self.lam,
             actor_optimizer=Optimizer(actor_lr, self.adam), critic_optimizer=Optimizer(Schedule(self.critic_lr), self.adam),
             entropy=self.entropy, anchor=self.anchor, penalty=self.penalty, sigma_max=self.sigma_max,
-            noise_correlation=self.noise_correlation,
+            noise_correlation=self.noise_correlation, score=self.score,
         )
 
 

@@ -36,6 +36,16 @@ class RecurrentNet(eqx.Module):
     def out_size(self) -> int:
         return self.readout.out_features
 
+    @property
+    def input_shape(self) -> tuple[int, ...]:
+        return (self.cell.input_size,)
+
+    def init_state(self):
+        return self.cell.init_state()
+
+    def init_traces(self):
+        return self.cell.init_traces()
+
     def project(self) -> RecurrentNet:
         """Parameters back into their valid set (e.g. the CT-RNN's τ ≥ 1) after an update."""
         return eqx.tree_at(lambda n: n.cell, self, self.cell.project())
@@ -57,8 +67,10 @@ class RecurrentNet(eqx.Module):
         state, traces, y = self.cell.step_traced(state, traces, x, reset)
         return state, traces, self.readout(y)
 
-    def grads(self, state, traces, x, dz: jax.Array, feedback: jax.Array | None) -> RecurrentNet:
-        """∂f/∂θ for dz = ∂f/∂z_t, at the state and traces of time t."""
+    def grads(self, state, traces, x, dz: jax.Array, feedback: jax.Array | None,
+              through_input: bool = True) -> RecurrentNet:
+        """∂f/∂θ for dz = ∂f/∂z_t, at the state and traces of time t (`through_input`: `EncodedNet`'s; the input
+        of a plain network is data)."""
         y = self.cell.output(state, x)
         d_readout, dy = jax.vjp(lambda r, y: r(y), self.readout, y)[1](dz)
         if feedback is not None:

@@ -18,7 +18,9 @@ use only its interface, never its type: `head_size` (the size of z), `blank_samp
 the first step), `sample(key, z)` → u, `log_prob(z, u)` (u held constant), `entropy(z)`, `kl(z, z_ref)`,
 `squash(u)` (the environment's action), `mode(z)`, `capped(σ_max)`, `diagnostics(z)` with `diagnostic_names`
 (the agent's per-step metrics after its own), and `correlated_noise` (whether `sample_correlated` and
-`correlated_log_prob` exist). `TanhGaussian` is the continuous family, `Categorical` the discrete one;
+`correlated_log_prob` exist); `TanhGaussian` also has `noise(z, u)` and `reparam_log_prob(z, ε)`, the authors'
+actor objective at a reparameterised sample (the agent's score "reparam"). `TanhGaussian` is the continuous
+family, `Categorical` the discrete one;
 `policy_for_space` picks one from a gymnasium action space.
 """
 
@@ -142,6 +144,25 @@ class TanhGaussian:
     def log_prob(self, z: jax.Array, u: jax.Array) -> jax.Array:
         """log π(squash(u)) under the head output z, summed over action dimensions."""
         return jnp.sum(self._log_density(z, u))
+
+    def noise(self, z: jax.Array, u: jax.Array) -> jax.Array:
+        """ε = (u − μ)/σ: the standard-normal noise that made the pre-squash sample u = μ + σε (AR(1) noise: the
+        marginal one, each u_t being N(μ_t, σ_t) on its own)."""
+        mu, sigma = self.split(z)
+        return (u - mu) / sigma
+
+    def reparam_log_prob(self, z: jax.Array, eps: jax.Array) -> jax.Array:
+        """log π at the reparameterised sample u = μ(z) + σ(z)·ε, ε held fixed: the authors' actor objective
+        (FranzKnut/RTRRL-AAAI25 differentiates `dist.log_prob(dist.sample(key))`). Summed over action dimensions,
+
+            Σ [ −ε²/2 − log σ − log √2π − log(1 − tanh² u) − log m ],
+
+        so ∂/∂μ = 2·tanh(u) and ∂/∂σ = −1/σ + 2·tanh(u)·ε: not the score of the sample taken (that is `log_prob`
+        with u held constant, zero in expectation), but a bounded push of |μ| outward (inward when the TD error is
+        negative) and of σ. Under AR(1) noise the conditional density's residual ξ_t = (ε_t − ρε_{t−1})/√(1 − ρ²)
+        is fixed too, so the same expression holds with the marginal ε_t (its constant −½ log(1 − ρ²) aside)."""
+        mu, sigma = self.split(z)
+        return jnp.sum(self._squashed_density(mu + sigma * eps, mu, sigma))
 
     def censored_log_prob(self, z: jax.Array, u: jax.Array, censored: jax.Array) -> jax.Array:
         """Log-likelihood of a demonstrated action whose dimensions `censored` (bool, (A,)) the environment

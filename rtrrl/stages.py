@@ -23,7 +23,7 @@ from rtrrl.model import ModelSpec
 from rtrrl.tasks import Task
 from rtrrl.train.bc import BCConfig, DemosTooShort, train_bc
 from rtrrl.train.closed_loop import closed_loop_score, evaluate
-from rtrrl.train.lap_run import RTRRL, LapCheckpoints, find_wrapper, run_laps
+from rtrrl.train.lap_run import RTRRL, LapCheckpoints, find_wrapper, model_with, run_laps
 from rtrrl.train.ppo import PPOConfig, PPOLaps
 
 #: The fine-tuning stages whose steering is shifted after N_s steps (shift_sun: LineTracking's sun too).
@@ -170,13 +170,15 @@ def log_path(out: Path) -> Path:
     return out / ("log.mcap" if done == 0 else f"log.from-lap-{done:03d}.mcap")
 
 
-def lap_evaluation(params: Params, task: Task, spec: ModelSpec, encode, seed: int, env) -> Callable[[object], dict]:
+def lap_evaluation(params: Params, task: Task, spec: ModelSpec, model, seed: int, env) -> Callable[[object], dict]:
     """evaluate(actor) = {"eval_returns": the mode's return per evaluation episode, "eval_median_return", and
     per episode the task's columns of `run_evaluate`'s rows, "eval_<column>" (CarRacing: the standard return, the
     mean centreline distance and speed)}: the task's evaluation of an actor in the middle of fine-tuning."""
 
     def evaluate_actor(actor) -> dict:
-        results = evaluate(env, actor, spec.policy, task.eval_seeds(params, seed), encode=encode, record=task.record)
+        tuned = model_with(model, actor)  # with its encoder, if fine-tuning tunes it
+        results = evaluate(env, tuned.actor, spec.policy, task.eval_seeds(params, seed), encode=tuned.encode,
+                           record=task.record)
         rows = [episode_row(task, r) for r in results]
         returns = [r["return"] for r in rows]
         columns = [k for k in rows[0] if k not in ("seed", "return", "steps", "lap_finished", "sigma")]
@@ -203,7 +205,7 @@ def run_finetune(params: Params, task: Task, cell: str | None, seed: int, *, sta
     laps = task.setting(params, "shift_laps" if shifted else "laps")
     shift = (task.setting(params, "shift_delta"), task.setting(params, "shift_after")) if shifted else None
     algorithm = PPOLaps(PPOConfig.of(params.finetune, params.ppo)) if stage == "ppo" else \
-        RTRRL(params.finetune.agent_config())
+        RTRRL(params.finetune.agent_config(), tune_encoder=params.finetune.encoder == "tuned")
     log = log_path(out) if task.logs_mcap else None
     env = task.make_env(params, shift=shift, sun=stage == "shift_sun", log=log,
                         run=run_record(params, stage, spec.cell, seed, checkpoint), learner=True)
@@ -214,7 +216,7 @@ def run_finetune(params: Params, task: Task, cell: str | None, seed: int, *, sta
             lap_track=task.finetune_track(params, seed),
             summed_info=task.summed_info, record=task.record, summarise_trace=task.summarise_trace,
             step_counter=lambda e: find_wrapper(e, SteeringShift), on_lap=on_lap, progress=progress,
-            evaluate_lap=None if eval_env is None else lap_evaluation(params, task, spec, model.encode, seed, eval_env),
+            evaluate_lap=None if eval_env is None else lap_evaluation(params, task, spec, model, seed, eval_env),
         )
     finally:
         env.close()

@@ -25,10 +25,10 @@ def float64():
         yield
 
 
-def frozen_agent(cell, options, gamma=0.9, lam=0.8, rho=0.0):
+def frozen_agent(cell, options, gamma=0.9, lam=0.8, rho=0.0, score="textbook"):
     frozen = Optimizer(Schedule(0.0))
     config = AgentConfig(gamma=gamma, lambda_actor=lam, lambda_critic=lam * 0.9, actor_optimizer=frozen,
-                         critic_optimizer=frozen, penalty=0.0, noise_correlation=rho)
+                         critic_optimizer=frozen, penalty=0.0, noise_correlation=rho, score=score)
     return Agent.create(OBS, [-1.0, 0.0], [1.0, 2.0], cell=cell, hidden_size=8, config=config, **options)
 
 
@@ -50,6 +50,9 @@ def bptt_eligibility(agent, actor, critic, xs, us, lam_a, lam_c, gamma):
 
     def logp(net, j, u):
         zs = unrolled(net, padded)
+        if agent.config.score == "reparam":  # log π at μ_j(θ) + σ_j(θ)·ε_j, the executed noise ε_j held fixed
+            eps = jax.lax.stop_gradient(agent.policy.noise(zs[j], u))
+            return agent.policy.reparam_log_prob(zs[j], eps)
         prev = jnp.maximum(j - 1, 0)
         return agent.policy.correlated_log_prob(zs[j], u, zs[prev], padded_us[prev], jnp.where(j > 0, rho, 0.0))
 
@@ -69,10 +72,12 @@ def assert_trees_close(a, b, rtol=1e-8):
         assert float(jnp.linalg.norm(x - y)) / scale <= rtol, (float(jnp.linalg.norm(x - y)), scale)
 
 
-@pytest.mark.parametrize("rho", [0.0, 0.8], ids=["white", "correlated"])
+@pytest.mark.parametrize("score,rho", [("textbook", 0.0), ("textbook", 0.8), ("reparam", 0.0), ("reparam", 0.8)],
+                         ids=["white", "correlated", "reparam", "reparam-correlated"])
 @pytest.mark.parametrize("cell,options", CELLS, ids=[c for c, _ in CELLS])
-def test_eligibility_traces_equal_discounted_bptt_gradients(cell, options, rho):
-    agent = frozen_agent(cell, options, rho=rho)
+def test_eligibility_traces_equal_discounted_bptt_gradients(cell, options, score, rho):
+    """Both scores: the textbook one (u held constant) and the authors' reparameterised one."""
+    agent = frozen_agent(cell, options, rho=rho, score=score)
     c = agent.config
     s = agent.init(jax.random.PRNGKey(0), dtype=jnp.float64)
     key_x, key_u = jax.random.split(jax.random.PRNGKey(1))

@@ -50,6 +50,23 @@ def test_mean_gradient_of_log_prob_is_the_gaussian_score():
     assert abs(float(grad_mu)) > 0.1
 
 
+def test_the_reparameterised_log_prob_pushes_the_mean_by_2_tanh_u_and_is_the_density_at_that_sample():
+    """The authors' gradient: ∂/∂μ log π(μ + σε) = 2·tanh(u) (the Gaussian part is constant in μ), ∂/∂σ = −1/σ +
+    2·tanh(u)·ε, with u = μ + σε; its value is `log_prob` at that u."""
+    policy = TanhGaussian((1.0, 2.0))
+    z, u = jnp.array([0.3, -1.1, -0.4, 0.2]), jnp.array([0.9, -0.6])
+    mu, sigma = policy.split(z)
+    eps = policy.noise(z, u)
+    np.testing.assert_allclose(mu + sigma * eps, u, rtol=1e-6)
+    np.testing.assert_allclose(policy.reparam_log_prob(z, eps), policy.log_prob(z, u), rtol=1e-6)
+    d_mu, d_sigma = jax.grad(lambda m, s: TanhGaussian((1.0, 2.0)).reparam_log_prob(
+        jnp.concatenate([m, jnp.log(jnp.expm1(s - policy.sigma_min))]), eps), argnums=(0, 1))(mu, sigma)
+    np.testing.assert_allclose(d_mu, 2.0 * np.tanh(u), rtol=1e-5)
+    np.testing.assert_allclose(d_sigma, -1.0 / sigma + 2.0 * np.tanh(u) * eps, rtol=1e-4)
+    textbook = jax.grad(policy.log_prob)(z, u)[:2]
+    assert not np.allclose(textbook, 2.0 * np.tanh(u))  # the score of the sample taken is another direction
+
+
 def test_the_policy_box_is_symmetric_with_the_maximum_magnitude():
     """CarRacing's [−1, 1]×[0, 1]×[0, 1] becomes [−1, 1]³: a pedal at rest (0) is u = 0, inside the box."""
     policy = TanhGaussian.for_box((-1.0, 0.0, 0.0), (1.0, 1.0, 0.2))

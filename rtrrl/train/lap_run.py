@@ -30,6 +30,7 @@ from tqdm import tqdm
 
 from rtrrl.agent import Agent, AgentConfig
 from rtrrl.checkpoint import save_model
+from rtrrl.encoded import EncodedNet, encoded
 from rtrrl.flat import Buffers
 from rtrrl.model import BCModel, ModelSpec
 from rtrrl.train.online import OnlineLearner, run_episodes
@@ -148,11 +149,18 @@ class LapRun:
             self.on_lap(self.summaries[-1])
 
     def finish(self, spec: ModelSpec, model: BCModel, actor, meta: dict) -> list[dict]:
-        """Close the bar and write OUT/actor.eqx (the model with the fine-tuned actor)."""
+        """Close the bar and write OUT/actor.eqx (the model with the fine-tuned actor, and its encoder if tuned)."""
         self.bar.close()
-        tuned = eqx.tree_at(lambda m: m.actor, model, actor)
-        save_model(self.store.folder / "actor.eqx", spec, tuned, {"laps": len(self.summaries), **meta})
+        meta = {"laps": len(self.summaries), **meta}
+        save_model(self.store.folder / "actor.eqx", spec, model_with(model, actor), meta)
         return self.summaries
+
+
+def model_with(model: BCModel, actor) -> BCModel:
+    """`model` with a fine-tuned actor: a `RecurrentNet`, or an `EncodedNet` (the encoder tuned with it)."""
+    if isinstance(actor, EncodedNet):
+        return eqx.tree_at(lambda m: (m.actor, m.encoder), model, (actor.net, actor.encoder))
+    return eqx.tree_at(lambda m: m.actor, model, actor)
 
 
 def frozen_encoder(model: BCModel):
@@ -172,16 +180,23 @@ class LapAlgorithm(Protocol):
 
 @dataclass(frozen=True)
 class RTRRL:
-    """RTRRL on the pretrained actor, with a fresh critic."""
+    """RTRRL on the pretrained actor, with a fresh critic; with `tune_encoder` on the pretrained encoder too (the
+    actor's and a copy of it in front of the critic: `rtrrl.encoded.EncodedNet`), else behind the frozen one."""
 
     config: AgentConfig
     stage: str = "finetune"
+    tune_encoder: bool = False
 
     def driver(self, spec: ModelSpec, model: BCModel, seed: int, buffers: Buffers | None) -> OnlineLearner:
         agent = Agent(spec.policy, self.config, spec.input_size, spec.cell, spec.hidden,
                       tuple(sorted(spec.cell_options.items())))
-        state = agent.init(jax.random.PRNGKey(seed), actor=model.actor)
-        compiled = agent.compile(state, encode=frozen_encoder(model))
+        actor, encode = model.actor, frozen_encoder(model)
+        if self.tune_encoder:
+            if model.encoder is None:
+                raise ValueError("finetune.encoder: tuned needs a model with an encoder (frame observations)")
+            actor, encode = encoded(model.encoder, model.actor, spec.obs_shape), (lambda obs: model.prepare(obs))
+        state = agent.init(jax.random.PRNGKey(seed), actor=actor)
+        compiled = agent.compile(state, encode=encode)
         return OnlineLearner(compiled, compiled.pack(state) if buffers is None else buffers)
 
 

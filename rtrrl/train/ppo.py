@@ -69,6 +69,9 @@ class PPOConfig(PPOParams):
         if f.noise_correlation > 0.0:
             raise ValueError(f"finetune.noise_correlation ({f.noise_correlation}) is RTRRL's exploration noise; the "
                              "PPO baseline samples white noise: set it to 0 for --algo ppo")
+        if f.score != "textbook" or f.encoder != "frozen":
+            raise ValueError(f"finetune.score ({f.score}) and finetune.encoder ({f.encoder}) are RTRRL's; the PPO "
+                             "baseline takes its own gradient behind the frozen encoder: set textbook and frozen")
         return cls(**asdict(ppo), gamma=f.gamma, lam=f.lam, actor_lr=f.actor_lr, critic_lr=f.critic_lr,
                    entropy=f.entropy, penalty=f.penalty, sigma_max=f.sigma_max)
 

@@ -91,7 +91,9 @@ class EncodedNet(eqx.Module):
         y, pull_output = jax.vjp(lambda x: cell.output(cell.advance(previous, x), x), x)
         dy = feedback @ dz if feedback is not None else jax.vjp(lambda y: self.net.readout(y), y)[1](dz)[0]
         (dx,) = pull_output(dy)
-        (d_encoder,) = pull_encoder(dx)
+        # the barrier keeps XLA from fusing the cell's (for the LRU complex) gradient into the CNN's backward pass,
+        # which made the LRU's step 2.8× slower (2.3 ms against 0.84 for this call, 96×96 frames, one core)
+        (d_encoder,) = pull_encoder(jax.lax.optimization_barrier(dx))
         return EncodedNet(d_encoder, d_net, self.frame_shape)
 
 

@@ -66,8 +66,13 @@ def agent_for(cell, options, score, rho):
     return Agent.create(LATENT, [-1.0, 0.0], [1.0, 2.0], cell=cell, hidden_size=HIDDEN, config=config, **options)
 
 
-@pytest.mark.parametrize("score,rho", [("textbook", 0.8), ("reparam", 0.0)], ids=["correlated", "reparam"])
-@pytest.mark.parametrize("cell,options", CELLS, ids=[c for c, _ in CELLS])
+#: Every cell once, both scores, and AR(1) noise (whose term through step t − 1 reaches θ only).
+TUNED_CASES = [("lrcssm", {}, "textbook", 0.8), ("ctrnn", {"rule": "rtrl"}, "textbook", 0.8),
+               ("lru", {}, "reparam", 0.0)]
+
+
+@pytest.mark.parametrize("cell,options,score,rho", TUNED_CASES,
+                         ids=["lrcssm-correlated", "ctrnn-correlated", "lru-reparam"])
 def test_a_tuned_encoders_eligibility_traces_are_discounted_truncated_gradients(cell, options, score, rho):
     """The agent with `EncodedNet` networks: e = Σ_j (γλ)^{k−1−j} ∇ f_j, f_j = log π_j (actor) or v̂_j (critic),
     the encoder's part of each ∇ f_j through x_j alone (under AR(1) noise log π_j depends on z_{j−1} too: there

@@ -267,3 +267,30 @@ def test_the_profile_goes_over_params_and_set_over_both(tmp_path):
     assert params.env.lap_steps == 777  # from --params, which the profile leaves alone
     assert params.finetune.sigma_max == profile.finetune.sigma_max != 0.5  # the profile wins over --params
     assert params.finetune.actor_lr == 4e-6  # --set wins over both
+
+
+def test_the_arms_table_pairs_each_recipe_with_the_baseline_draw_by_draw_and_checks_the_target(tmp_path):
+    """Two draws: the arm ends 100 or 200 higher than the baseline on every episode, and above the demonstrator's
+    450 in both draws (target met); the baseline's draw-2 median 300 is below it (not met)."""
+    from experiments.studies import arms_table
+
+    def study(folder, afters, before=0.0):
+        ep = lambda ret: {"return": ret, "return_standard": ret + 100.0, "mean_speed": 40.0,
+                          "mean_centre_distance": 2.0}
+        lap = {"eval_returns": [0.0], "eval_return_standard": [100.0]}
+        folder.mkdir(parents=True)
+        (folder / "settings.json").write_text(json.dumps({"params": {"env": {"penalty_k": 0.1}}}))
+        (folder / "scripted_drivers.json").write_text(json.dumps({"average-human": [ep(450.0)]}))
+        for seed, after in enumerate(afters):
+            finetune_study.save_run(folder, {"cell": "lru", "seed": seed, "before": [ep(before)],
+                                             "after": [ep(after)], "laps": [lap, lap]})
+        return folder
+
+    base = [study(tmp_path / "b1", [500.0, 600.0]), study(tmp_path / "b2", [300.0, 300.0])]
+    arm = [study(tmp_path / "a1", [600.0, 700.0]), study(tmp_path / "a2", [400.0, 500.0])]
+    summary, lines = arms_table.table({"baseline": base, "arm": arm})
+    row = summary["lru"]["arm"]
+    assert row["lap_10"] == {"0.1": [650.0, 450.0], "0.2": [550.0, 350.0]}
+    assert row["paired"] == {"median": 100.0, "higher": 4, "episodes": 4} and row["target"]
+    assert not summary["lru"]["baseline"]["target"] and summary["lru"]["baseline"]["paired"] is None
+    assert lines[-1].startswith("| lru | arm | 650.0 / 450.0 | 0.0 / 0.0 | 550.0 / 350.0 |") and "| met |" in lines[-1]

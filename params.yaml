@@ -26,6 +26,8 @@ pretrain:
   censor: [brake]   # action dimensions whose rest at the lower bound is fitted as the event u <= 0 (censored), not the point u = 0
 env:
   penalty_k: 0.1
+  penalty_mode: hull   # the learners' p_t: hull (ours: the hull's distance from the nearest keypoint), wheels (mean wheel distance) or log (log(1 + hull's)); evaluations: hull
+  penalty_double_count: false  # the learners' penalty counted twice, as the authors' code does (k_eff ~ 2k); evaluations: once
   lap_steps: 1000
   eval_tracks: [10001, 10002, 10003]
   finetune_track: 20000
@@ -49,6 +51,8 @@ finetune:         # the paper's RTRRL table
   adam: false         # both networks: Adam's normalisation of the ascent direction (true) or plain SGD
   sigma_max: null     # sigma cap of the behaviour policy while fine-tuning (RTRRL and PPO); null: the model's
   noise_correlation: 0.0  # rho of RTRRL's AR(1) exploration noise within an episode (0: white, the paper's)
+  score: textbook     # RTRRL's actor gradient: textbook (the score of the sample taken) or reparam (the authors' code's)
+  encoder: frozen     # RTRRL fine-tunes the CNN encoder too (tuned; its gradient truncated to the current step) or not
 ppo:              # the PPO baseline on the same checkpoints, laps and evaluation; gamma, lam (GAE), learning
   clip: 0.2       # rates, entropy and penalty are finetune's ("the same hyperparameters")
   epochs: 4       # passes over each lap's rollout

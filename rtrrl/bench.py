@@ -86,7 +86,7 @@ def bench_cells(hidden_sizes, input_size: int, calls: int) -> list[dict]:
                 s, tr, _ = c.step_traced(s, tr, x)
                 return c, s, tr
 
-            def traced_update(tree, x):
+            def traced_update(tree, x, dy=dy):
                 c, s, tr = tree
                 s, tr, _ = c.step_traced(s, tr, x)
                 g = c.grads(s, tr, x, dy)
@@ -159,23 +159,24 @@ def bench_agent(hidden_sizes, input_size: int, calls: int, n_vmapped: int = 5) -
                                  config=AgentConfig(), **options)
             states = [agent.init(jax.random.PRNGKey(i)) for i in range(n_vmapped)]
             single = agent.compile(states[0])
-            step_single = lambda b, *a: single.step(b, *a)[0]
+            step_single = lambda b, *a, single=single: single.step(b, *a)[0]
             row = {"cell": name, "hidden": H, "input": input_size}
             row["agent_step"] = latency(step_single, single.pack(states[0]), *args, calls=calls)
 
-            def separate(buffers, *a):
+            def separate(buffers, *a, single=single):
                 return [single.step(b, *a)[0] for b in buffers]
 
             row[f"{n_vmapped}_separate"] = latency(separate, [single.pack(s) for s in states], *args, calls=calls // 5)
             batched = agent.compile(states[0], vmapped=True)
             stacked = jax.tree.map(lambda *b: jnp.stack(b), *[single.pack(s) for s in states])
             batch_args = tuple(jnp.stack([a] * n_vmapped) for a in args)
-            row[f"{n_vmapped}_vmapped"] = latency(lambda b, *a: batched.step(b, *a)[0], stacked, *batch_args,
-                                                  calls=calls // 5)
+            row[f"{n_vmapped}_vmapped"] = latency(lambda b, *a, batched=batched: batched.step(b, *a)[0], stacked,
+                                                  *batch_args, calls=calls // 5)
             row["vmapped_over_single"] = row[f"{n_vmapped}_vmapped"]["median_ms"] / row["agent_step"]["median_ms"]
             for variant, config in VARIANT_CONFIGS.items():
                 row[f"agent_step_{variant}"] = variant_latency(agent, config, args, calls)
-                row[f"{variant}_over_plain"] = row[f"agent_step_{variant}"]["median_ms"] / row["agent_step"]["median_ms"]
+                row[f"{variant}_over_plain"] = (row[f"agent_step_{variant}"]["median_ms"]
+                                                / row["agent_step"]["median_ms"])
             for label, config in (("", AgentConfig()), ("_recommended_terms", RECOMMENDED_TERMS)):
                 for tuned in (False, True):
                     key = f"agent_step_encoder_{'tuned' if tuned else 'frozen'}{label}"
@@ -189,7 +190,8 @@ def bench_agent(hidden_sizes, input_size: int, calls: int, n_vmapped: int = 5) -
                 f"{row[f'{n_vmapped}_separate']['median_ms']:.3f} ms   {n_vmapped} vmapped "
                 f"{row[f'{n_vmapped}_vmapped']['median_ms']:.3f} ms ({row['vmapped_over_single']:.2f}× one)   "
                 f"anchored {row['agent_step_anchored']['median_ms']:.3f} ms ({row['anchored_over_plain']:.2f}×)   "
-                f"correlated noise {row['agent_step_correlated']['median_ms']:.3f} ms ({row['correlated_over_plain']:.2f}×)   "
+                f"correlated noise {row['agent_step_correlated']['median_ms']:.3f} ms "
+                f"({row['correlated_over_plain']:.2f}×)   "
                 f"reparam {row['agent_step_reparam']['median_ms']:.3f} ms ({row['reparam_over_plain']:.2f}×)   "
                 f"96×96 frames, encoder frozen → tuned {row['agent_step_encoder_frozen']['median_ms']:.3f} → "
                 f"{row['agent_step_encoder_tuned']['median_ms']:.3f} ms ({row['tuned_over_frozen']:.2f}×), "
@@ -230,21 +232,23 @@ def bench_linetracking(hidden: int, steps: int, cells=("ctrnn", "lru", "lrcssm")
     env = LineTracking(LineTrackingConfig(max_lap_steps=steps + 1))
     env.reset(seed=0)
     action = np.array([0.05, 0.4, 0.0])
-    rows.append({"part": "camera_render", **_per_step(lambda: env.camera.render(env.texture, env.x, env.y, env.yaw), steps)})
+    rows.append({"part": "camera_render",
+                 **_per_step(lambda: env.camera.render(env.texture, env.x, env.y, env.yaw), steps)})
     image = env.image
     rows.append({"part": "event_camera", **_per_step(lambda: env.dvs(image), steps)})
     rows.append({"part": "sim_step (dynamics + camera + DVS + reward)", **_per_step(lambda: env.step(action), steps)})
     with tempfile.TemporaryDirectory() as folder:
         logged = McapRecorder(LineTracking(LineTrackingConfig(max_lap_steps=steps + 1)), Path(folder) / "b.mcap", {})
         logged.reset(seed=0)
-        rows.append({"part": "sim_step + MCAP log (event frame every 10th)", **_per_step(lambda: logged.step(action), steps)})
+        rows.append({"part": "sim_step + MCAP log (event frame every 10th)",
+                     **_per_step(lambda: logged.step(action), steps)})
         logged.close()
     for cell in cells:
         spec = ModelSpec(cell, hidden, action_scale(ACTION_LOW, ACTION_HIGH), (*FRAME_SHAPE, 2), obs_max=1.0)
         model = spec.build(jax.random.PRNGKey(0))
         agent = Agent(spec.policy, AgentConfig(), spec.input_size, cell, hidden, ())
         state = agent.init(jax.random.PRNGKey(0), actor=model.actor)
-        compiled = agent.compile(state, encode=lambda obs: model.encode(obs))
+        compiled = agent.compile(state, encode=lambda obs, model=model: model.encode(obs))
         sim = LineTracking(LineTrackingConfig(max_lap_steps=500))
         buffers, _ = run_online(sim, compiled, compiled.pack(state), steps=200)  # compile + warm up
         walls, agents = [], []
@@ -327,8 +331,8 @@ def bench_carracing_finetune(laps: int, checkpoint: Path | None) -> tuple[list[d
             start = time.perf_counter()
             try:
                 summaries = rtrrl_finetune(env, spec, model, config, Path(folder), laps=count, seed=0,
-                                     lap_track=lambda lap: FINETUNE_SEED, summed_info=task.summed_info, record=task.record,
-                                     progress=False)
+                                           lap_track=lambda lap: FINETUNE_SEED, summed_info=task.summed_info,
+                                           record=task.record, progress=False)
             finally:
                 env.close()
             return summaries, time.perf_counter() - start

@@ -62,8 +62,10 @@ class PretrainConfig:
     shift: int = num(4, ge=0)  # augmentation: ± pixels per window (frames only)
     carry_state: bool = True  # windows start from the state the actor reaches along its recording, not from zero
     keep_best: bool = True  # keep the best scored epoch (by `select_by`) instead of the last
-    select_by: Literal["driving", "val_loss"] = "driving"  # the mode's return on the selection tracks / layout, or the validation loss
-    censor: list[str] = field(default_factory=lambda: ["brake"])  # action dimensions whose rest at the lower bound is fitted as u ≤ atanh(low/m)
+    # the mode's return on the selection tracks / layout, or the validation loss
+    select_by: Literal["driving", "val_loss"] = "driving"
+    # action dimensions whose rest at the lower bound is fitted as u ≤ atanh(low/m)
+    censor: list[str] = field(default_factory=lambda: ["brake"])
     select_from: int = num(4, ge=1)
     select_every: int = num(2, ge=1)
 
@@ -80,8 +82,10 @@ class EnvConfig:
     finetune_track: int = 20000  # the track of every fine-tuning lap
     track_per_seed: bool = False  # seed s fine-tunes on track finetune_track + TRACK_STRIDE·s (else every seed on one)
     renderer: Literal["fast", "stock"] = "fast"  # rtrrl's byte-identical, faster CarRacing, or gymnasium's
-    tile_shaping: bool = False  # learners get potential-based shaping of the tile reward (rtrrl.envs.carracing.PotentialShaping)
-    eval_every_lap: bool = True  # fine-tuning (RTRRL, PPO) evaluates the mode on eval_tracks after every lap (the paper's line plot)
+    # learners get potential-based shaping of the tile reward (rtrrl.envs.carracing.PotentialShaping)
+    tile_shaping: bool = False
+    # fine-tuning (RTRRL, PPO) evaluates the mode on eval_tracks after every lap (the paper's line plot)
+    eval_every_lap: bool = True
 
 
 #: The library's RTRRL defaults (the paper's fine-tuning table), the defaults of `finetune`.
@@ -103,9 +107,12 @@ class FinetuneConfig:
     entropy: float = num(_RTRRL.entropy, ge=0)
     anchor: float = num(_RTRRL.anchor, ge=0)  # β_π: RTRRL's actor is pulled toward the clone's action distribution (KL)
     penalty: float = num(_RTRRL.penalty, ge=0)
-    adam: bool = _RTRRL.actor_optimizer.adam  # both networks: Adam's normalisation of the ascent direction, else plain SGD
-    sigma_max: float | None = num(_RTRRL.sigma_max, gt=TanhGaussian.sigma_min)  # σ cap of the behaviour policy; null: the model's
-    noise_correlation: float = num(_RTRRL.noise_correlation, ge=0, le=0.999)  # ρ of RTRRL's AR(1) exploration noise; 0: white
+    # both networks: Adam's normalisation of the ascent direction, else plain SGD
+    adam: bool = _RTRRL.actor_optimizer.adam
+    # σ cap of the behaviour policy; null: the model's
+    sigma_max: float | None = num(_RTRRL.sigma_max, gt=TanhGaussian.sigma_min)
+    # ρ of RTRRL's AR(1) exploration noise; 0: white
+    noise_correlation: float = num(_RTRRL.noise_correlation, ge=0, le=0.999)
     # RTRRL's actor gradient of log π (rtrrl.agent.SCORES): the score of the sample taken, or the authors'
     # (at the reparameterised sample); and whether it fine-tunes the CNN encoder too (rtrrl.encoded)
     score: Literal["textbook", "reparam"] = _RTRRL.score
@@ -113,10 +120,12 @@ class FinetuneConfig:
 
     def agent_config(self) -> AgentConfig:
         """The agent's settings: one optimiser spec per network (the actor's rate on its schedule)."""
-        actor_lr = Schedule(self.actor_lr, self.warmup_steps, self.decay, self.decay_steps, delay_steps=self.delay_steps)
+        actor_lr = Schedule(self.actor_lr, self.warmup_steps, self.decay, self.decay_steps,
+                            delay_steps=self.delay_steps)
         return AgentConfig(
             gamma=self.gamma, lambda_actor=self.lam, lambda_critic=self.lam,
-            actor_optimizer=Optimizer(actor_lr, self.adam), critic_optimizer=Optimizer(Schedule(self.critic_lr), self.adam),
+            actor_optimizer=Optimizer(actor_lr, self.adam),
+            critic_optimizer=Optimizer(Schedule(self.critic_lr), self.adam),
             entropy=self.entropy, anchor=self.anchor, penalty=self.penalty, sigma_max=self.sigma_max,
             noise_correlation=self.noise_correlation, score=self.score,
         )

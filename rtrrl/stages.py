@@ -127,7 +127,8 @@ def episode_row(task: Task, result: dict) -> dict:
 
 def run_evaluate(params: Params, task: Task, cell: str | None, seed: int, *, model: str = "pretrained",
                  checkpoint: Path | None = None, out: Path | None = None, trajectories: Path | None = None,
-                 log: Path | None = None, sample_seed: int | None = None, shift: tuple[float, int] | None = None) -> dict:
+                 log: Path | None = None, sample_seed: int | None = None,
+                 shift: tuple[float, int] | None = None) -> dict:
     """Closed-loop evaluation of the `model` of (cell, seed) (or of `checkpoint`) on the task's evaluation
     episodes, with the mode action, or with `sample_seed` sampled actions of fine-tuning's behaviour policy (σ ≤
     `finetune.sigma_max`), under the steering `shift` (δ_s, N_s) if given; writes the summary `out` (and the

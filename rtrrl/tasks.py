@@ -62,7 +62,8 @@ class Task:
     make_env: Callable  # (params, *, shift=(δ_s, N_s) or None, sun=False, log=None, run=None, learner=False) -> env
     selection: Callable  # params -> (env, seeds): pretraining's closed-loop model selection episodes
     eval_seeds: Callable  # (params, seed) -> the reset seed of each evaluation episode (None: go on)
-    finetune_track: Callable  # (params, seed) -> (lap -> its reset seed), or None: the first lap from the run's seed, then go on
+    # (params, seed) -> (lap -> its reset seed), or None: the first lap from the run's seed, then go on
+    finetune_track: Callable
     evaluates_every_lap: Callable  # params -> whether fine-tuning evaluates the mode after every lap
     record: Callable  # (env, info) -> tuple of floats per step
     summed_info: tuple[str, ...]
@@ -91,7 +92,8 @@ class Task:
         environment's lower bound, −m (never censored) for the others; None when no dimension is named."""
         unknown = sorted(set(names) - set(self.action_names))
         if unknown:
-            raise ValueError(f"unknown {self.name} action dimension(s) {unknown}: choose from {list(self.action_names)}")
+            raise ValueError(f"unknown {self.name} action dimension(s) {unknown}: "
+                             f"choose from {list(self.action_names)}")
         if not names:
             return None
         return tuple(low if name in names else -m
@@ -216,7 +218,8 @@ LINETRACKING = Task(
     eval_totals=lambda rows: {"interventions": int(sum(r["interventions"] for r in rows))},
     eval_metrics=("return", "interventions", "mean_distance"),
     lap_note=lambda lap: f", {lap.get('intervention', 0):.0f} interventions",
-    keys={"cells": "linetracking.cells", "laps": "linetracking.laps", "shift_laps": "linetracking.shift_laps", "shift_delta": "linetracking.shift_rad",
+    keys={"cells": "linetracking.cells", "laps": "linetracking.laps", "shift_laps": "linetracking.shift_laps",
+          "shift_delta": "linetracking.shift_rad",
           "shift_after": "linetracking.shift_after_steps", "episodes": "linetracking.sessions",
           "frames": "linetracking.frames"},
     stages=("demos", "pretrain", "evaluate", "finetune", "shift", "shift_sun"),

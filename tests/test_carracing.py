@@ -12,6 +12,10 @@ import jax
 import numpy as np
 import pytest
 
+from experiments import demos as demos_cmd
+from experiments import evaluate as evaluate_cmd
+from experiments import finetune as finetune_cmd
+from experiments import pretrain as pretrain_cmd
 from rtrrl.agent import AgentConfig
 from rtrrl.checkpoint import CheckpointError, load_model, save_model
 from rtrrl.config import Params
@@ -23,10 +27,6 @@ from rtrrl.train.lap_run import find_wrapper, rtrrl_finetune
 from rtrrl.train.ppo import PPOConfig, ppo_finetune
 
 ROOT = Path(__file__).resolve().parents[1]
-from experiments import demos as demos_cmd
-from experiments import evaluate as evaluate_cmd
-from experiments import finetune as finetune_cmd
-from experiments import pretrain as pretrain_cmd
 
 
 class ActionLog(gym.Wrapper):
@@ -141,7 +141,8 @@ def test_demo_files_with_the_wrong_shape_or_dtype_are_rejected(tmp_path):
         ("obs", np.zeros((5, 64, 64, 3), np.uint8), "field 'obs' has shape"),
         ("action", np.zeros((5, 3), np.float64), "field 'action' has dtype float64"),
         ("reward", np.zeros(4, np.float32), "differ in length"),
-        ("action", np.full((5, 3), np.nan, np.float32), r"field 'action' has 15 non-finite value\(s\), the first \(nan\)"),
+        ("action", np.full((5, 3), np.nan, np.float32),
+         r"field 'action' has 15 non-finite value\(s\), the first \(nan\)"),
     ]:
         path = tmp_path / f"bad_{field}.npz"
         np.savez(path, **{**good, field: bad})
@@ -155,8 +156,8 @@ def test_pipeline_demos_pretrain_evaluate_finetune_resume(tmp_path):
     demos = tmp_path / "demos"
     demos_cmd.main(["--out", str(demos), "--episodes", "2", "--frames", "80"])
     ckpt = tmp_path / "lru_0.eqx"
-    pretrain_cmd.main(["--all-cores", "--demos", str(demos), "--cell", "lru", "--hidden", "8", "--out", str(ckpt), "--epochs", "2",
-                       "--seq-len", "16", "--history", str(tmp_path / "history.json")])
+    pretrain_cmd.main(["--all-cores", "--demos", str(demos), "--cell", "lru", "--hidden", "8", "--out", str(ckpt),
+                       "--epochs", "2", "--seq-len", "16", "--history", str(tmp_path / "history.json")])
     history = json.loads((tmp_path / "history.json").read_text())
     assert len(history) == 2 and all(np.isfinite(row["val_loss"]) for row in history)
     spec, model, meta = load_model(ckpt, expect={"cell": "lru", "hidden": 8})
@@ -164,16 +165,17 @@ def test_pipeline_demos_pretrain_evaluate_finetune_resume(tmp_path):
     with pytest.raises(CheckpointError, match="written for cell='lru', but cell='lrcssm'"):
         load_model(ckpt, expect={"cell": "lrcssm"})
 
-    evaluate_cmd.main(["--all-cores", "--checkpoint", str(ckpt), "--out", str(tmp_path / "eval.json"), "--tracks", "10001",
-                       "--lap-steps", "30", "--trajectories", str(tmp_path / "traj.npz")])
+    evaluate_cmd.main(["--all-cores", "--checkpoint", str(ckpt), "--out", str(tmp_path / "eval.json"),
+                       "--tracks", "10001", "--lap-steps", "30", "--trajectories", str(tmp_path / "traj.npz")])
     ev = json.loads((tmp_path / "eval.json").read_text())
     assert ev["episodes"][0]["steps"] == 30 and np.isfinite(ev["median_return"])
     assert np.load(tmp_path / "traj.npz")["episode_0"].shape == (30, 7)
     actions = lambda file: np.load(file)["episode_0"][:, 4:]  # steer, gas, brake applied
     for name, extra in (("mode2", []), ("sampled", ["--sample-seed", "1"]),
                         ("capped", ["--sample-seed", "1", "--sigma-max", "0.06"])):
-        evaluate_cmd.main(["--all-cores", "--checkpoint", str(ckpt), "--out", str(tmp_path / f"{name}.json"), "--tracks", "10001",
-                           "--lap-steps", "30", "--trajectories", str(tmp_path / f"{name}.npz"), *extra])
+        evaluate_cmd.main(["--all-cores", "--checkpoint", str(ckpt), "--out", str(tmp_path / f"{name}.json"),
+                           "--tracks", "10001", "--lap-steps", "30", "--trajectories", str(tmp_path / f"{name}.npz"),
+                           *extra])
     assert json.loads((tmp_path / "sampled.json").read_text())["actions"] == "sampled (seed 1, σ ≤ 2.0)"
     np.testing.assert_array_equal(actions(tmp_path / "mode2.npz"), actions(tmp_path / "traj.npz"))  # the mode
     assert not np.array_equal(actions(tmp_path / "sampled.npz"), actions(tmp_path / "traj.npz"))
@@ -233,7 +235,8 @@ def test_pipeline_demos_pretrain_evaluate_finetune_resume(tmp_path):
     steps[0] = 0
     with pytest.raises(KeyboardInterrupt):
         ppo_finetune(make_carracing(max_episode_steps=25), spec, model,
-                     PPOConfig(actor_lr=1e-3, critic_lr=1e-3, chunk=8), tmp_path / "ppo", laps=3, lap_track=lambda lap: FINETUNE_SEED, summed_info=TASKS["carracing"].summed_info,
+                     PPOConfig(actor_lr=1e-3, critic_lr=1e-3, chunk=8), tmp_path / "ppo", laps=3,
+                     lap_track=lambda lap: FINETUNE_SEED, summed_info=TASKS["carracing"].summed_info,
                      record=dies_in_lap_two, summarise_trace=TASKS["carracing"].summarise_trace, progress=False)
     finetune_cmd.main(ppo_argv + ["--out", str(tmp_path / "ppo")])
     untimed = lambda folder: [{k: v for k, v in json.loads(line).items() if not k.endswith("_seconds")}
@@ -420,8 +423,9 @@ def test_behaviour_cloning_gives_the_same_model_on_one_core_and_on_two(tmp_path)
     weights = {}
     for name, prefix in (("one", ["taskset", "-c", "0"]), ("two", [])):
         subprocess.run([*prefix, sys.executable, str(ROOT / "experiments" / "pretrain.py"), "--demos",
-                        str(tmp_path / "demos"), "--cell", "lrcssm", "--hidden", "8", "--epochs", "1", "--seq-len", "16",
-                        "--no-keep-best", "--out", str(tmp_path / f"{name}.eqx")], check=True, capture_output=True)
+                        str(tmp_path / "demos"), "--cell", "lrcssm", "--hidden", "8", "--epochs", "1",
+                        "--seq-len", "16", "--no-keep-best", "--out", str(tmp_path / f"{name}.eqx")],
+                       check=True, capture_output=True)
         model = load_model(tmp_path / f"{name}.eqx")[1]
         weights[name] = [np.asarray(leaf) for leaf in jax.tree.leaves(model) if hasattr(leaf, "shape")]
     assert all(np.array_equal(a, b) for a, b in zip(weights["one"], weights["two"], strict=True))

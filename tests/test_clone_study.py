@@ -31,7 +31,8 @@ def test_runs_without_stored_settings_are_not_resumed(tmp_path):
 
 def test_the_modified_return_is_rescored_at_other_penalty_scales_from_the_same_episodes():
     """r(k') = r_standard − (k'/k)·(r_standard − r(k)): at k' = 0 the standard return, at k/2 the midpoint."""
-    runs = [{"cell": "lru", "mode": [{"return": 600.0, "return_standard": 850.0}, {"return": 400.0, "return_standard": 900.0}]}]
+    runs = [{"cell": "lru", "mode": [{"return": 600.0, "return_standard": 850.0},
+                                     {"return": 400.0, "return_standard": 900.0}]}]
     summary, lines = clone_study.rescored_lines(runs, ["lru", "ctrnn"], 0.1)
     at = summary["lru/mode_median_return_at_k"]
     assert at == pytest.approx({"0.1": 500.0, "0.2": 125.0, "0.05": 687.5, "0.02": 800.0, "0.0": 875.0})

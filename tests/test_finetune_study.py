@@ -1,4 +1,5 @@
-"""experiments/studies/finetune_study.py: clones fine-tuned and evaluated before/after, per-run files, resume, one recipe."""
+"""experiments/studies/finetune_study.py: clones fine-tuned and evaluated before/after, per-run files, resume, one
+recipe."""
 
 import dataclasses
 import json
@@ -10,6 +11,7 @@ import numpy as np
 import pytest
 import yaml
 
+from experiments.studies import finetune_study
 from rtrrl.checkpoint import save_model
 from rtrrl.model import ModelSpec
 from rtrrl.policy import action_scale
@@ -17,10 +19,10 @@ from rtrrl.recovery import recovered, shift_milestones
 from rtrrl.tasks import TASKS
 
 ROOT = Path(__file__).resolve().parents[1]
-from experiments.studies import finetune_study
 
 
-def test_the_study_fine_tunes_every_clone_writes_its_table_resumes_and_refuses_another_recipe_or_clone(tmp_path, capsys):
+def test_the_study_fine_tunes_every_clone_writes_its_table_resumes_and_refuses_another_recipe_or_clone(tmp_path,
+                                                                                                        capsys):
     task = TASKS["carracing"]
     spec = ModelSpec("lru", 4, action_scale(task.action_low, task.action_high), (96, 96, 3))
     for seed in (0, 1):
@@ -90,8 +92,10 @@ def test_the_shift_study_evaluates_the_clone_with_and_without_the_shift_and_tabl
     assert len(run["before"]) == len(run["before_shifted"]) == len(run["after"]) == 1
     table = (tmp_path / "out" / "finetune_study.md").read_text()
     assert table.splitlines()[2].startswith("| lru |") and "of 1" in table and "-290.5 ± 433.2" in table
-    shifted = json.loads((tmp_path / "out" / "finetune_study.json").read_text())["lru"]  # fine-tuned vs clone, both shifted
-    assert shifted["delta_paired_shifted"] == pytest.approx(run["after"][0]["return"] - run["before_shifted"][0]["return"])
+    # fine-tuned vs clone, both shifted
+    shifted = json.loads((tmp_path / "out" / "finetune_study.json").read_text())["lru"]
+    assert shifted["delta_paired_shifted"] == pytest.approx(run["after"][0]["return"]
+                                                            - run["before_shifted"][0]["return"])
     assert plt.imread(tmp_path / "out" / "finetune_study.png").shape[:2] == (418, 1210)
     with pytest.raises(SystemExit, match="other settings"):  # a shift study is not resumed as a plain one
         finetune_study.main(argv)
@@ -171,7 +175,8 @@ def test_before_and_after_are_rescored_at_other_penalty_scales_without_the_diver
     assert summary["lru"]["0.02"] == {"before": 480.0, "after": 590.0}
     assert summary["lru"]["0.1"] == pytest.approx({"before": 400.0, "after": 550.0})
     assert summary["lru"]["0.0"] == {"before": 500.0, "after": 600.0} and "ctrnn" not in summary
-    assert lines[3].startswith("| cell | k = 0.02 | k = 0.1 |") and lines[-1].startswith("| lru | 480.0 → 590.0 | 400.0 → 550.0 |")
+    assert (lines[3].startswith("| cell | k = 0.02 | k = 0.1 |")
+            and lines[-1].startswith("| lru | 480.0 → 590.0 | 400.0 → 550.0 |"))
 
 
 def test_the_reporting_table_shows_lap_10_and_the_best_lap_at_ours_and_the_authors_k_beside_the_drivers():
@@ -223,9 +228,11 @@ def test_two_studies_are_compared_episode_by_episode_on_the_same_clones():
     from experiments.studies import compare_studies
 
     ep = lambda ret: {"return": ret}
-    a = [{"cell": "lru", "seed": 0, "before": [ep(0.0), ep(100.0), ep(200.0)], "after": [ep(10.0), ep(50.0), ep(300.0)]},
+    a = [{"cell": "lru", "seed": 0, "before": [ep(0.0), ep(100.0), ep(200.0)],
+          "after": [ep(10.0), ep(50.0), ep(300.0)]},
          {"cell": "lru", "seed": 1, "before": [ep(0.0)], "diverged": "lap 0 diverged (…)"}]
-    b = [{"cell": "lru", "seed": 0, "before": [ep(0.0), ep(100.0), ep(200.0)], "after": [ep(20.0), ep(20.0), ep(150.0)]},
+    b = [{"cell": "lru", "seed": 0, "before": [ep(0.0), ep(100.0), ep(200.0)],
+          "after": [ep(20.0), ep(20.0), ep(150.0)]},
          {"cell": "lru", "seed": 1, "before": [ep(0.0)], "after": [ep(5.0)]}]
     summary, lines = compare_studies.compare(a, b)
     assert summary["lru"] == {"episodes": 3, "a_paired": 10.0, "a_rose": 2, "b_paired": -50.0, "b_rose": 1,

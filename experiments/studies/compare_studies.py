@@ -76,8 +76,9 @@ def driving_lines(a: list[dict], b: list[dict], cells=CELLS) -> list[str]:
 
 def compare(a: list[dict], b: list[dict], cells=CELLS) -> tuple[dict, list[str]]:
     """Per cell (see the module's docstring); JSON and Markdown lines."""
-    summary, lines = {}, ["| cell | episodes | A: paired Δ (rose) | B: paired Δ (rose) | median \\|after A − after B\\| | "
-                          "B higher | same sign of change |", "|---|---|---|---|---|---|---|"]
+    summary, lines = {}, ["| cell | episodes | A: paired Δ (rose) | B: paired Δ (rose) | "
+                          "median \\|after A − after B\\| | B higher | same sign of change |",
+                          "|---|---|---|---|---|---|---|"]
     for cell in cells:
         pairs = np.array(episode_pairs([r for r in a if r["cell"] == cell], [r for r in b if r["cell"] == cell]))
         if not len(pairs):
@@ -89,8 +90,8 @@ def compare(a: list[dict], b: list[dict], cells=CELLS) -> tuple[dict, list[str]]
         summary[cell] = {"episodes": len(pairs), "a_paired": da, "a_rose": ra, "b_paired": db, "b_rose": rb,
                          "median_abs_gap": gap, "b_higher": higher, "same_sign": same}
         n = len(pairs)
-        lines.append(f"| {cell} | {n} | {da:+.1f} ({ra} of {n}) | {db:+.1f} ({rb} of {n}) | {gap:.1f} | {higher} of {n} | "
-                     f"{same} of {n} |")
+        lines.append(f"| {cell} | {n} | {da:+.1f} ({ra} of {n}) | {db:+.1f} ({rb} of {n}) | {gap:.1f} | "
+                     f"{higher} of {n} | {same} of {n} |")
     return summary, lines
 
 

@@ -1,7 +1,8 @@
 """Fine-tuning study (a benchmark command, not a test): every clone of the clone study fine-tuned on CarRacing
 with one recipe, and the table of the evaluation before → after per cell, beside the paper's.
 
-    python experiments/studies/finetune_study.py --profile capped_shaped --out experiments/studies/archive/2026-12-18_capped-shaped-recipe
+    python experiments/studies/finetune_study.py --profile capped_shaped \\
+        --out experiments/studies/archive/2026-12-18_capped-shaped-recipe
     python experiments/studies/finetune_study.py --algo ppo --profile capped_shaped --out ...      # the PPO baseline
     python experiments/studies/finetune_study.py --shift --profile capped_shaped --out ...        # the shift experiment
 
@@ -112,19 +113,23 @@ def summarise(runs: list[dict], cells: list[str], algo: str) -> tuple[dict, str]
         if not mine:
             continue
         returns = {when: [e["return"] for r in mine for e in r[when]] for when in ("before", "after")}
-        speed = {when: float(np.median([e["mean_speed"] for r in mine for e in r[when]])) for when in ("before", "after")}
+        speed = {when: float(np.median([e["mean_speed"] for r in mine for e in r[when]]))
+                 for when in ("before", "after")}
         rose = sum(np.median([e["return"] for e in r["after"]]) > np.median([e["return"] for e in r["before"]])
                    for r in mine)
-        paired, rose_episodes = paired_change(*([e["return"] for r in mine for e in r[when]] for when in ("before", "after")))
+        paired, rose_episodes = paired_change(*([e["return"] for r in mine for e in r[when]]
+                                                for when in ("before", "after")))
         diverged = diverged_note(everything)
         delta = float(np.median(returns["after"]) - np.median(returns["before"]))
         summary[cell] = {"seeds": sorted(r["seed"] for r in mine), "median_before": float(np.median(returns["before"])),
                          "median_after": float(np.median(returns["after"])), "delta_median": delta,
-                         "delta_paired_median": paired, "episodes_improved": rose_episodes, "seeds_improved": int(rose), "speed_before": speed["before"], "speed_after": speed["after"],
+                         "delta_paired_median": paired, "episodes_improved": rose_episodes, "seeds_improved": int(rose),
+                         "speed_before": speed["before"], "speed_after": speed["after"],
                          "seeds_diverged": sorted(r["seed"] for r in everything if "diverged" in r),
                          "returns_before": returns["before"], "returns_after": returns["after"]}
         lines.append(f"| {cell} | {quartiles(returns['before'])} | {quartiles(returns['after'])} | {delta:+.1f} | "
-                     f"{paired:+.1f} ({rose_episodes} of {len(returns['after'])}) | {rose} of {len(mine)}{diverged} | {speed['before']:.0f} → {speed['after']:.0f} | {mean:.1f} ± {std:.1f} |")
+                     f"{paired:+.1f} ({rose_episodes} of {len(returns['after'])}) | {rose} of {len(mine)}{diverged} | "
+                     f"{speed['before']:.0f} → {speed['after']:.0f} | {mean:.1f} ± {std:.1f} |")
     return summary, "\n".join(lines)
 
 
@@ -140,7 +145,8 @@ def rescored_lines(runs: list[dict], cells: list[str], k: float) -> tuple[dict, 
             continue
         at = {when: medians_at_scales([e for r in mine for e in r[when]], k) for when in ("before", "after")}
         summary[cell] = {str(kk): {when: at[when][kk] for when in at} for kk in scales}
-        lines.append(f"| {cell} | " + " | ".join(f"{at['before'][kk]:.1f} → {at['after'][kk]:.1f}" for kk in scales) + " |")
+        lines.append(f"| {cell} | " + " | ".join(f"{at['before'][kk]:.1f} → {at['after'][kk]:.1f}" for kk in scales)
+                     + " |")
     return summary, lines
 
 
@@ -279,9 +285,10 @@ def behaviour_lines(runs: list[dict], params: Params) -> tuple[dict, list[str]]:
     if len(rows) < 3:
         return {"runs": rows}, []
     rho, p = spearmanr([r["held_lap_return"] for r in rows], [r["delta_paired"] for r in rows])
-    lines = ["", f"Where the clone's samples drive (laps 0–{held - 1}, before the actor learns, on the fine-tuning track) "
-             f"and what fine-tuning did (paired Δ over the evaluation tracks); Spearman ρ = {rho:.2f} (p = {p:.3f}, "
-             f"{len(rows)} runs):", "", "| cell | seed | track | laps before learning: return | off road | paired Δ |",
+    lines = ["", f"Where the clone's samples drive (laps 0–{held - 1}, before the actor learns, on the fine-tuning "
+             f"track) and what fine-tuning did (paired Δ over the evaluation tracks); Spearman ρ = {rho:.2f} "
+             f"(p = {p:.3f}, {len(rows)} runs):", "",
+             "| cell | seed | track | laps before learning: return | off road | paired Δ |",
              "|---|---|---|---|---|---|"]
     lines += [f"| {r['cell']} | {r['seed']} | {r['track']} | {r['held_lap_return']:.1f} | {r['held_off_road']:.2f} | "
               f"{r['delta_paired']:+.1f} |" for r in rows]
@@ -303,14 +310,16 @@ def summarise_shift(runs: list[dict], cells: list[str]) -> tuple[dict, str]:
         if not found:
             continue
         laps = {k: float(np.median([m[k] for _, m in found])) for k in found[0][1]}
-        evals = {when: [e["return"] for r, _ in found for e in r[when]] for when in ("before", "before_shifted", "after")}
+        evals = {when: [e["return"] for r, _ in found for e in r[when]]
+                 for when in ("before", "before_shifted", "after")}
         rose = sum(recovered(m["initial"], m["best_after_shift"]) for _, m in found)
         paired, paired_rose = paired_change(evals["before_shifted"], evals["after"])
         summary[cell] = {**laps, "seeds": [r["seed"] for r, _ in found], "seeds_recovered": int(rose),
                          "per_seed": [{"seed": r["seed"], **m} for r, m in found], "evaluations": evals,
                          "delta_paired_shifted": paired, "episodes_improved_shifted": paired_rose}
-        lines.append(f"| {cell} | {laps['initial']:.1f} | {laps['first_after_shift']:.1f} | {laps['best_after_shift']:.1f}"
-                     f" | {rose} of {len(found)}{diverged_note([r for r in runs if r['cell'] == cell])} | "
+        lines.append(f"| {cell} | {laps['initial']:.1f} | {laps['first_after_shift']:.1f} | "
+                     f"{laps['best_after_shift']:.1f} | {rose} of {len(found)}"
+                     f"{diverged_note([r for r in runs if r['cell'] == cell])} | "
                      + " | ".join(quartiles(evals[w]) for w in evals)
                      + f" | {paired:+.1f} ({paired_rose} of {len(evals['after'])}) | "
                      + " | ".join(f"{m:.1f} ± {sd:.1f}" for m, sd in CARRACING_SHIFT[cell]) + " |")
@@ -359,21 +368,23 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--cells", nargs="+", choices=sorted(CELLS), default=["ctrnn", "lru", "lrcssm"])
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
-    parser.add_argument("--checkpoints", type=Path, default=Path("experiments/studies/archive/2026-12-15_clones-selected-by-driving/checkpoints"),
+    parser.add_argument("--checkpoints", type=Path,
+                        default=Path("experiments/studies/archive/2026-12-15_clones-selected-by-driving/checkpoints"),
                         help="the clones, CELL_SEED.eqx (experiments/studies/clone_study.py)")
     add_profile_argument(parser)
     parser.add_argument("--algo", choices=["rtrrl", "ppo"], default="rtrrl")
     parser.add_argument("--shift", action="store_true",
                         help="the shift experiment: RTRRL for shift.laps laps, the steering offset shift.delta from "
-                             "total step shift.after_steps on; the clone evaluated with and without it, the result with it")
+                             "total step shift.after_steps on; the clone evaluated with and without it, the result "
+                             "with it")
     parser.add_argument("--noise-seed-offset", type=int, default=0,
                         help="the action noise and critic initialisation of clone seed s from seed s + N (same clone, "
                              "same track): with N > 0 a replicate of the same recipe, to measure the noise floor")
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--jobs", type=int, default=2, help="(cell, seed) runs side by side, one core each")
     parser.add_argument("--eval-every-lap", action="store_true",
-                        help="also evaluate the mode after every lap (laps.jsonl's eval_returns; ≈ 3 episodes per lap); "
-                             "off without this flag, whatever the profile's env.eval_every_lap")
+                        help="also evaluate the mode after every lap (laps.jsonl's eval_returns; ≈ 3 episodes per "
+                             "lap); off without this flag, whatever the profile's env.eval_every_lap")
     add_params_arguments(parser)
     return parser
 
@@ -422,7 +433,8 @@ def main(argv=None):
         summary["behaviour"], lines = behaviour_lines(runs, args.params)
         table = "\n".join([table, *lines])
     wall = time.perf_counter() - started
-    (args.out / "finetune_study.json").write_text(json.dumps({**summary, "wall_seconds_this_invocation": wall}, indent=1))
+    (args.out / "finetune_study.json").write_text(json.dumps({**summary, "wall_seconds_this_invocation": wall},
+                                                             indent=1))
     (args.out / "finetune_study.md").write_text(table + "\n")
     figure(runs, args.cells, args.shift, f"{'shift, ' if args.shift else ''}{args.algo}: {args.out.name}",
            args.out / "finetune_study.png")

@@ -222,10 +222,10 @@ def bench_linetracking(hidden: int, steps: int, cells=("ctrnn", "lru", "lrcssm")
     encoder inside the jitted step), driven by `rtrrl.train.online.run_online` (the fine-tuning code path)."""
     import tempfile
 
-    from rtrrl.envs.line_tracking import ACTION_HIGH, ACTION_LOW, FRAME_SHAPE, LineTracking, LineTrackingConfig
+    from rtrrl.envs.line_tracking import FRAME_SHAPE, LineTracking, LineTrackingConfig, make_linetracking
     from rtrrl.logs.writer import McapRecorder
     from rtrrl.model import ModelSpec
-    from rtrrl.policy import action_scale
+    from rtrrl.tasks import TASKS
     from rtrrl.train.online import run_online
 
     rows = []
@@ -244,12 +244,12 @@ def bench_linetracking(hidden: int, steps: int, cells=("ctrnn", "lru", "lrcssm")
                      **_per_step(lambda: logged.step(action), steps)})
         logged.close()
     for cell in cells:
-        spec = ModelSpec(cell, hidden, action_scale(ACTION_LOW, ACTION_HIGH), (*FRAME_SHAPE, 2), obs_max=1.0)
+        spec = ModelSpec(cell, hidden, TASKS["linetracking"].action_scale, (*FRAME_SHAPE, 2), obs_max=1.0)
         model = spec.build(jax.random.PRNGKey(0))
         agent = Agent(spec.policy, AgentConfig(), spec.input_size, cell, hidden, ())
         state = agent.init(jax.random.PRNGKey(0), actor=model.actor)
         compiled = agent.compile(state, encode=lambda obs, model=model: model.encode(obs))
-        sim = LineTracking(LineTrackingConfig(max_lap_steps=500))
+        sim = make_linetracking(LineTrackingConfig(max_lap_steps=500))
         buffers, _ = run_online(sim, compiled, compiled.pack(state), steps=200)  # compile + warm up
         walls, agents = [], []
         for _ in range(5):  # the median of 5 blocks: one block can catch a noisy neighbour

@@ -22,7 +22,7 @@ from rtrrl.agent import AgentConfig
 from rtrrl.cells import CELLS
 from rtrrl.optim import Optimizer, Schedule
 from rtrrl.policy import TanhGaussian
-from rtrrl.tasks import TASKS
+from rtrrl.tasks import TASKS, check_censored
 
 
 class ConfigError(ValueError):
@@ -191,11 +191,10 @@ class Params:
             unknown = [c for c in cells if c not in CELLS]
             if unknown:
                 raise ConfigError(f"{key}: unknown cell type(s) {unknown}; choose from {sorted(CELLS)}")
-        for task in TASKS.values():  # both tasks pretrain and fine-tune with these settings
-            try:
-                task.censor_low(self.pretrain.censor)
-            except ValueError as err:
-                raise ConfigError(f"pretrain.censor: {err} (it applies to every task: {', '.join(TASKS)})") from None
+        try:  # both tasks pretrain with these settings
+            check_censored(self.pretrain.censor)
+        except ValueError as err:
+            raise ConfigError(f"pretrain.censor: {err} (it applies to every task: {', '.join(TASKS)})") from None
 
 
 def _type_name(tp) -> str:

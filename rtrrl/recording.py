@@ -19,7 +19,7 @@ from rtrrl.data.mmdvs import write_frame, write_session_info
 from rtrrl.envs.carracing import DEMO_SEEDS, make_carracing
 from rtrrl.envs.drivers import AverageHumanDriver, KeyboardDriver
 from rtrrl.envs.line_drivers import make_driver
-from rtrrl.envs.line_tracking import LineTracking, LineTrackingConfig
+from rtrrl.envs.line_tracking import LineTrackingConfig, make_linetracking
 from rtrrl.logs.writer import McapRecorder
 
 
@@ -60,18 +60,19 @@ def record_carracing(out: Path, episodes: int, frames: int, seed: int, renderer:
 
 
 def record_session(folder: Path, style: str, layout: str, seed: int, frames: int, event_frame_every: int) -> dict:
-    """Drive `frames` steps of LineTracking with a scripted driver into an MMDVS-LF session folder."""
+    """Drive `frames` steps of LineTracking with a scripted driver into an MMDVS-LF session folder; each frame's
+    `action` is what the car did: the driver's steering, the cruise throttle, no brake."""
     folder.mkdir(parents=True, exist_ok=True)
     info = {"driver": style, "layout": layout, "seed": seed, "frames": frames}
-    env = McapRecorder(LineTracking(LineTrackingConfig(layout=layout)), folder / "log.mcap",
-                       {"stage": "demos", **info}, event_frame_every=event_frame_every)
+    steering = make_linetracking(LineTrackingConfig(layout=layout))
+    env = McapRecorder(steering, folder / "log.mcap", {"stage": "demos", **info}, event_frame_every=event_frame_every)
     driver = make_driver(style, seed)
     obs, _ = env.reset(seed=seed)
     ret, laps, interventions = 0.0, 0, 0
     for t in range(frames):
-        action = driver(env)
-        write_frame(folder, t, obs, action)
-        obs, reward, _, truncated, step_info = env.step(action)
+        steer = driver(env)
+        write_frame(folder, t, obs, steering.action(steer).astype(np.float32))
+        obs, reward, _, truncated, step_info = env.step(steer)
         ret, interventions = ret + reward, interventions + step_info["intervention"]
         if truncated:
             laps += step_info["lap_finished"]

@@ -88,13 +88,11 @@ class Task:
         return functools.reduce(getattr, self.keys[name].split("."), params)
 
     def censor_low(self, names) -> tuple[float, ...] | None:
-        """Behaviour cloning's censoring bounds (`BCConfig.censor_low`) for the named action dimensions: their
-        environment's lower bound, −m (never censored) for the others; None when no dimension is named."""
-        unknown = sorted(set(names) - set(self.action_names))
-        if unknown:
-            raise ValueError(f"unknown {self.name} action dimension(s) {unknown}: "
-                             f"choose from {list(self.action_names)}")
-        if not names:
+        """Behaviour cloning's censoring bounds (`BCConfig.censor_low`) for the named action dimensions that this
+        task's policy has: their environment's lower bound, −m (never censored) for the others; None when it has
+        none of them. A name no task has is an error (`check_censored`)."""
+        check_censored(names)
+        if not set(names) & set(self.action_names):
             return None
         return tuple(low if name in names else -m
                      for name, low, m in zip(self.action_names, self.action_low, self.action_scale))
@@ -199,9 +197,14 @@ def _laps_from_start(first_seed, laps: int) -> list:
     return [first_seed] + [None] * (laps - 1)
 
 
+def _linetracking_steering(folder: Path):
+    """The sessions' frames and their steering, the policy's one action (as the dataset's own code trains)."""
+    return [(obs, action[:, :1]) for obs, action in mmdvs.load_dataset(folder)]
+
+
 LINETRACKING = Task(
-    "linetracking", line_tracking.ACTION_NAMES, line_tracking.ACTION_LOW, line_tracking.ACTION_HIGH, 1.0,
-    mmdvs.load_dataset,
+    "linetracking", line_tracking.POLICY_ACTION_NAMES, line_tracking.ACTION_LOW[:1], line_tracking.ACTION_HIGH[:1],
+    1.0, _linetracking_steering,
     record_demos=_linetracking_demos,
     demo_options=(),
     demo_metrics=("return", "laps", "interventions"),
@@ -212,7 +215,7 @@ LINETRACKING = Task(
     finetune_track=lambda p, seed: None,
     evaluates_every_lap=lambda p: False,  # its per-lap plot is of the fine-tuning laps themselves (the paper's)
     record=line_tracking.trajectory_point,
-    summed_info=("intervention", "distance", "steering_shifted", "r_distance", "r_heading", "r_steer_rate", "r_speed"),
+    summed_info=("intervention", "distance", "steering_shifted", "r_distance", "r_heading", "r_steer_rate"),
     summarise_trace=line_tracking.trace_summary,
     episode_row=_linetracking_episode_row,
     eval_totals=lambda rows: {"interventions": int(sum(r["interventions"] for r in rows))},
@@ -230,4 +233,12 @@ LINETRACKING = Task(
 )
 
 TASKS = {task.name: task for task in (CARRACING, LINETRACKING)}
+
+
+def check_censored(names) -> None:
+    """`pretrain.censor` applies to every task: each name must be an action dimension of some task's policy."""
+    known = list(dict.fromkeys(name for task in TASKS.values() for name in task.action_names))
+    unknown = sorted(set(names) - set(known))
+    if unknown:
+        raise ValueError(f"unknown action dimension(s) {unknown}: choose from {known}")
 DEFAULT_TASK = CARRACING.name  # of the commands' --task

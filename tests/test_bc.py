@@ -123,7 +123,8 @@ def test_censoring_only_the_brake_rests_it_and_keeps_the_gas_mode_at_the_demonst
 def test_censoring_names_the_dimensions_of_the_task():
     assert TASKS["carracing"].censor_low(()) is None
     assert TASKS["carracing"].censor_low(("brake",)) == (-1.0, -1.0, 0.0)
-    with pytest.raises(ValueError, match=r"unknown carracing action dimension\(s\) \['throttle'\].*'gas'"):
+    assert TASKS["linetracking"].censor_low(("brake",)) is None  # its policy steers: nothing to censor
+    with pytest.raises(ValueError, match=r"unknown action dimension\(s\) \['throttle'\].*'gas'"):
         TASKS["carracing"].censor_low(("throttle",))
 
 

@@ -73,8 +73,8 @@ def test_the_recommended_profile_is_trial_35_with_correlated_noise_on_paper_like
         ({"linetracking": {"shift_rad": 0.5}}, "linetracking.shift_rad: 0.5 is above the maximum 0.26"),
         ({"linetracking": {"cells": ["gru"]}}, "linetracking.cells: unknown cell type"),
         ({"pretrain": {"select_by": "loss"}}, "pretrain.select_by: 'loss' is not one of"),
-        ({"pretrain": {"censor": ["brake", "gas"]}}, r"pretrain.censor: unknown linetracking action dimension\(s\) "
-                                                     r"\['gas'\]: choose from \['steer', 'throttle', 'brake'\]"),
+        ({"pretrain": {"censor": ["brake", "throttle"]}}, r"pretrain.censor: unknown action dimension\(s\) "
+                                                          r"\['throttle'\]: choose from \['steer', 'gas', 'brake'\]"),
     ],
 )
 def test_bad_values_name_the_key_and_the_file(tmp_path, override, message):
@@ -140,17 +140,17 @@ def test_a_missing_key_stops_each_command_with_one_line(tmp_path, command):
 
 def test_an_unknown_censored_dimension_stops_the_pipeline_and_the_clone_study_with_one_line(tmp_path):
     data = yaml.safe_load((ROOT / "params.yaml").read_text())
-    data["pretrain"]["censor"] = ["throttle"]  # LineTracking's, not CarRacing's
+    data["pretrain"]["censor"] = ["throttle"]  # the car's pedal in LineTracking, where the policy only steers
     params = write(tmp_path, data)
     stage = subprocess.run([sys.executable, "experiments/stage.py", "pretrain", "--cell", "lru", "--seed", "0",
                             "--params", str(params)], cwd=ROOT, capture_output=True, text=True,
                            env={**os.environ, "DVC_NO_ANALYTICS": "1"}, timeout=300)
     assert stage.returncode == 1 and stage.stderr.splitlines() == [
-        f"error: {params}: pretrain.censor: unknown carracing action dimension(s) ['throttle']: choose from "
+        f"error: {params}: pretrain.censor: unknown action dimension(s) ['throttle']: choose from "
         "['steer', 'gas', 'brake'] (it applies to every task: carracing, linetracking)"], stage.stderr
     study = subprocess.run([sys.executable, "experiments/studies/clone_study.py", "--censor", "throttle", "--out",
                             str(tmp_path / "study")], cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert study.returncode == 1 and not (tmp_path / "study").exists(), study.stderr
     assert study.stderr.splitlines() == [
-        "error: --censor: pretrain.censor: unknown carracing action dimension(s) ['throttle']: choose from "
+        "error: --censor: pretrain.censor: unknown action dimension(s) ['throttle']: choose from "
         "['steer', 'gas', 'brake'] (it applies to every task: carracing, linetracking)"], study.stderr

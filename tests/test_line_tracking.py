@@ -7,6 +7,7 @@ from rtrrl.data.checked_npz import DemoFormatError
 from rtrrl.data.mmdvs import load_dataset, load_frame, write_frame
 from rtrrl.envs.line_drivers import STYLES, make_driver
 from rtrrl.envs.line_tracking import (
+    CRUISE_SPEED,
     FRAME_SHAPE,
     LAYOUTS,
     LineTracking,
@@ -48,9 +49,9 @@ def test_layouts_are_drivable_closed_curves(layout):
 
 @pytest.mark.parametrize("layout", sorted(LAYOUTS))
 def test_a_scripted_driver_completes_laps_whose_length_is_the_line_length(layout):
-    env = LineTracking(LineTrackingConfig(layout=layout))
+    env = make_linetracking(LineTrackingConfig(layout=layout))
     laps = drive(env, make_driver("steady", 0), laps=2)
-    length = env.line.length
+    length = env.unwrapped.line.length
     for lap in laps:
         assert lap["finished"] and lap["interventions"] == 0
         assert lap["travelled"] == pytest.approx(length, rel=0.08)
@@ -77,10 +78,21 @@ def test_reward_is_the_weighted_slack_sum_of_independently_computed_errors():
         previous_steer = info["steer"]
         expected = (cfg.q_distance * (cfg.slack_distance - seg_d[k]) + cfg.q_heading * (
             cfg.slack_heading - abs(wrap_angle(info["yaw"] - heading))) + cfg.q_steer_rate * (
-            cfg.slack_steer_rate - abs(steer_rate)) + cfg.q_speed * (
-            cfg.slack_speed - abs(cfg.ref_speed - info["speed"])))
+            cfg.slack_steer_rate - abs(steer_rate)))
         assert info["distance"] == pytest.approx(seg_d[k], abs=1e-9)
         assert reward == pytest.approx(expected, abs=1e-6)
+
+
+def test_the_policy_steers_and_the_car_holds_the_cruise_speed():
+    """`make_linetracking`'s action is the steering alone; the car gets the cruise throttle and no brake, and from
+    rest it settles at CRUISE_SPEED (v̇ = a_max · throttle − drag · v)."""
+    env = make_linetracking(LineTrackingConfig(d_max=100.0))  # no intervention puts the car back at rest
+    assert env.action_space.shape == (1,)
+    env.reset(seed=0)
+    for _ in range(500):  # 5 s: more than 7 time constants 1 / drag
+        _, _, _, _, info = env.step(np.array([0.02]))
+    assert info["action"] == pytest.approx([0.02, 0.5, 0.0])
+    assert info["speed"] == pytest.approx(CRUISE_SPEED, rel=1e-3)
 
 
 def test_leaving_the_line_triggers_a_counted_intervention_that_puts_the_car_back():
@@ -107,7 +119,7 @@ def test_steering_shift_of_a_tenth_radian_starts_after_n_steps():
     env.reset(seed=0)
     steer = []
     for _ in range(120):
-        _, _, _, _, info = env.step(np.array([0.0, 0.3, 0.0]))
+        _, _, _, _, info = env.step(np.array([0.0]))
         steer.append(info["steer"])
     assert np.allclose(steer[:50], 0.0)
     assert steer[50] > 0.0 and steer[-1] == pytest.approx(0.1, abs=1e-4)
@@ -188,7 +200,7 @@ def test_dataset_files_round_trip_and_bad_files_name_the_file_and_field(tmp_path
 
 @pytest.mark.parametrize("style", sorted(STYLES))
 def test_every_driver_style_is_a_non_expert_that_still_finishes_laps(style):
-    env = LineTracking(LineTrackingConfig(layout="bean"))
+    env = make_linetracking(LineTrackingConfig(layout="bean"))
     (lap,) = drive(env, make_driver(style, 1), laps=1)
     distances = np.array([i["distance"] for i in lap["infos"]])
     assert lap["finished"] and lap["interventions"] == 0

@@ -42,7 +42,7 @@ def test_linetracking_demos_pretrain_evaluate_finetune_with_a_killed_run(tmp_pat
                        "--hidden", "8", "--latent", "8", "--epochs", "2", "--seq-len", "16", "--out", str(ckpt),
                        "--history", str(tmp_path / "history.json")])
     spec, model, _ = load_model(ckpt, expect={"cell": "lrcssm", "obs_shape": (64, 128, 2)})
-    assert spec.obs_max == 1.0 and spec.action_scale == (1.0, 1.0, 1.0)
+    assert spec.obs_max == 1.0 and spec.action_scale == (1.0,)  # the policy steers; the car holds its speed
     assert all(np.isfinite(r["val_loss"]) for r in json.loads((tmp_path / "history.json").read_text()))
 
     evaluate_cmd.main(["--all-cores", "--task", "linetracking", "--checkpoint", str(ckpt),

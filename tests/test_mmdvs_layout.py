@@ -13,7 +13,7 @@ from rtrrl.checkpoint import load_model
 from rtrrl.data.carracing_demos import load_episode
 from rtrrl.data.checked_npz import DemoFormatError
 from rtrrl.data.mmdvs import BINARY, DEFAULT_ACTION, TIME_SURFACE, load_dataset, load_frame, load_session, write_frame
-from rtrrl.envs.line_tracking import LineTracking, LineTrackingConfig, RewardConfig
+from rtrrl.envs.line_tracking import CRUISE_SPEED, LineTracking, LineTrackingConfig
 
 
 def real_frame(path, data, mask=None, action=(0.1,)):
@@ -103,12 +103,12 @@ def test_short_actions_are_filled_from_the_default(tmp_path, action, expected):
     assert full.dtype == np.float32 and np.allclose(full, expected)
 
 
-def test_the_default_action_drives_the_simulated_car_at_the_reference_speed():
+def test_the_default_action_drives_the_simulated_car_at_the_cruise_speed():
     env = LineTracking(LineTrackingConfig(d_max=100.0))  # no intervention puts the car back at rest
     env.reset(seed=0)
     for _ in range(500):  # 5 s at 100 Hz, 7.5 time constants of the drag
         info = env.step(DEFAULT_ACTION)[-1]
-    assert info["speed"] == pytest.approx(RewardConfig().ref_speed, abs=1e-3) and info["interventions"] == 0
+    assert info["speed"] == pytest.approx(CRUISE_SPEED, abs=1e-3) and info["interventions"] == 0
     assert DEFAULT_ACTION[0] == DEFAULT_ACTION[2] == 0.0
 
 

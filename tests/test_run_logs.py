@@ -25,7 +25,7 @@ def simulated_run(tmp_path_factory):
     env.reset(seed=0)
     driver.reset(env)
     laps, ret = [], 0.0
-    for _ in range(5000):
+    for _ in range(7000):
         _, reward, _, truncated, info = env.step(driver(env))
         ret += reward
         if truncated:
@@ -50,7 +50,7 @@ def test_laps_from_the_log_match_the_simulators_own_laps(simulated_run):
         assert got.interventions == want["interventions"]
         assert 0.0 < got.mean_distance < got.max_distance <= 0.15 + 0.02
     assert not laps[-1].complete  # the trailing part of the 4th lap
-    assert log.event_frames == 1000
+    assert log.event_frames == 7000 // 5
     assert log.metadata["rtrrl_run"]["cell"] == "lrcssm" and log.metadata["rtrrl_run"]["seed"] == "3"
 
 
@@ -98,7 +98,7 @@ def test_a_flipped_byte_inside_a_chunk_is_caught_by_the_crc_and_earlier_laps_sur
     path, _ = simulated_run
     full = [lap for lap in segment_laps(read_run_log(path)) if lap.complete]
     data = bytearray(path.read_bytes())
-    data[int(len(data) * 0.8)] ^= 0xFF
+    data[int(len(data) * 0.5)] ^= 0xFF
     bad = tmp_path / "flipped.mcap"
     bad.write_bytes(bytes(data))
     with pytest.warns(DamagedLogWarning, match="flipped.mcap"):

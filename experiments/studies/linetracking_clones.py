@@ -76,7 +76,7 @@ def summarise(runs: list[dict], cells: list[str], demos: list[dict]) -> tuple[di
     """Per cell, over seeds × laps of the evaluation log: the table as JSON and as Markdown."""
     summary, lines = {}, [
         "| cell | reward per lap | interventions per lap | seeds with ≤ 1 per lap | laps completed per seed | "
-        "mean distance [m] | max distance [m] | off the line | σ (steer, throttle, brake) | BC epoch kept |",
+        "mean distance [m] | max distance [m] | off the line | σ of the mode (per action) | BC epoch kept |",
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for cell in cells:

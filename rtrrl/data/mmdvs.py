@@ -41,13 +41,13 @@ from pathlib import Path
 import numpy as np
 
 from rtrrl.data.checked_npz import DemoFormatError, load_checked
-from rtrrl.envs.line_tracking import ACTION_HIGH, ACTION_LOW, ACTION_NAMES, CarConfig, RewardConfig
+from rtrrl.envs.line_tracking import ACTION_HIGH, ACTION_LOW, ACTION_NAMES, CarConfig
 
 HEIGHT, WIDTH = 64, 128
 SCALES = (1, 2, 4)  # k: frames of 64k × 128k pixels; the real dataset has k = 2 and 4
-# filling a short action: straight, the throttle that holds the reward's reference speed against drag
+# filling a short action: straight, the throttle that holds the cruise speed against drag
 # (v = a_max · throttle / drag: 1.5 /s · 1 m/s / 3 m/s² = 0.5), no brake
-DEFAULT_ACTION = np.array([0.0, CarConfig().drag * RewardConfig().ref_speed / CarConfig().max_accel, 0.0], np.float32)
+DEFAULT_ACTION = np.array([0.0, CarConfig().cruise_throttle, 0.0], np.float32)
 BINARY, COUNTS, TIME_SURFACE = "a binary event frame", "event counts", "a time surface"  # what a frame holds
 NUMBERS = (np.bool_, np.integer, np.floating)
 SCHEMA = {

@@ -2,8 +2,8 @@
 
 Each driver steers by pure pursuit on the true line (the operator sees the line; the car's camera does
 not need to), δ = atan(2 L sin α / ℓ) toward the line point ℓ ahead, with the human flaws of a style:
-reaction delay (the action decided `delay` steps ago is applied), Ornstein–Uhlenbeck steering noise, a
-drifting target speed, and proportional pedals.
+reaction delay (the steering decided `delay` steps ago is applied) and Ornstein–Uhlenbeck steering noise. They
+steer only, like the policies: the car's speed control holds the speed (`line_tracking.SteeringOnly`).
 """
 
 from __future__ import annotations
@@ -22,18 +22,16 @@ class LineDriver:
     delay: int = 3  # steps of reaction delay
     noise: float = 0.10  # std of the OU steering noise (normalised steering units)
     noise_time: float = 0.3  # s, correlation time of the noise
-    speed: float = 0.9  # m/s, mean target speed
-    speed_wander: float = 0.1  # m/s, std of the target-speed drift
-    pedal_gain: float = 1.5
     seed: int = 0
     rng: np.random.Generator = field(init=False, repr=False)
 
     def reset(self, env: gym.Env | None = None):
         self.rng = np.random.default_rng(self.seed)
-        self.queue = deque([np.array([0.0, 0.3, 0.0])] * (self.delay + 1), maxlen=self.delay + 1)
-        self.steer_noise, self.speed_offset = 0.0, 0.0
+        self.queue = deque([np.zeros(1)] * (self.delay + 1), maxlen=self.delay + 1)
+        self.steer_noise = 0.0
 
     def __call__(self, env: gym.Env) -> np.ndarray:
+        """The steering (1,) to apply now: decided `delay` steps ago."""
         sim = env.unwrapped
         dt, car = sim.config.dt, sim.config.car
         x, y, yaw = sim.pose()
@@ -44,20 +42,15 @@ class LineDriver:
         steer = np.arctan(2.0 * car.wheelbase * np.sin(alpha) / self.lookahead) / car.max_steer
         decay = np.exp(-dt / self.noise_time)
         self.steer_noise = decay * self.steer_noise + self.noise * np.sqrt(1 - decay**2) * self.rng.normal()
-        self.speed_offset = 0.999 * self.speed_offset + self.speed_wander * np.sqrt(1 - 0.999**2) * self.rng.normal()
-        error = self.speed + self.speed_offset - sim.v
-        feedforward = car.drag * (self.speed + self.speed_offset) / car.max_accel
-        throttle = float(np.clip(feedforward + self.pedal_gain * error, 0.0, 1.0))
-        brake = float(np.clip(-self.pedal_gain * (error + 0.2), 0.0, 1.0))
-        self.queue.append(np.array([np.clip(steer + self.steer_noise, -1.0, 1.0), throttle, brake]))
+        self.queue.append(np.array([np.clip(steer + self.steer_noise, -1.0, 1.0)]))
         return np.asarray(self.queue[0], np.float32)
 
 
 STYLES = {
-    "steady": dict(lookahead=0.6, delay=3, noise=0.10, speed=0.9),
-    "wobbly": dict(lookahead=0.45, delay=8, noise=0.25, noise_time=0.5, speed=1.0),
-    "late": dict(lookahead=0.9, delay=15, noise=0.08, speed=1.1, speed_wander=0.2),
-    "cautious": dict(lookahead=0.7, delay=5, noise=0.12, speed=0.6, speed_wander=0.05),
+    "steady": dict(lookahead=0.6, delay=3, noise=0.10),
+    "wobbly": dict(lookahead=0.45, delay=8, noise=0.25, noise_time=0.5),
+    "late": dict(lookahead=0.9, delay=15, noise=0.08),
+    "cautious": dict(lookahead=0.7, delay=5, noise=0.12),
 }
 
 

@@ -9,16 +9,18 @@ bicycle at the rear axle, 100 Hz,
     δ → δ_cmd = a_steer · δ_max with a first-order lag (δ_max = 0.26 rad: 0.1 rad ≈ 19 % of the range),
     v += (a_max · throttle − b_max · brake − drag · v) dt,  v ≥ 0.
 
-Actions (steer ∈ [−1, 1], throttle ∈ [0, 1], brake ∈ [0, 1]). Camera: a forward pinhole camera pitched down
+The car takes (steer ∈ [−1, 1], throttle ∈ [0, 1], brake ∈ [0, 1]); the paper's policy steers and the car's
+speed control holds the throttle (`SteeringOnly`, which `make_linetracking` applies: the cruise throttle holds
+`CRUISE_SPEED` against drag). Camera: a forward pinhole camera pitched down
 at the floor; its grayscale image is the floor texture warped by the floor-to-image homography
 (`cv2.warpPerspective`), then "sun" (a bright drifting patch and a global brightness flicker) if enabled.
 Observation: the `EventCamera`'s event frame (64, 128, 2) uint8 (ON, OFF channels).
 
 Reward r = Σ_m Q_m (slack_m − |ref_m − actual_m|) over m ∈ {distance to the line (m), heading difference
-(rad), steering rate (rad/s)} — the paper's three — and speed (m/s, ref = `ref_speed`). Without the speed
-term (q_speed = 0) the best policy stands still on the line, collecting the slack every step: fine-tuned
-CT-RNNs learned exactly that within 4 laps (measured), so the speed term is on by default. A lap is a crossing of
-the start/finish segment in the driving direction (`LapCounter`); a lap is an episode, and the next episode
+(rad), steering rate (rad/s)}, the paper's three. An event camera sees nothing while the car stands still, so a
+policy that also worked the pedals could stop for good (the clones of 2026-12-24 did), and with this reward a car
+standing on the line collects the slack every step: the speed is the platform's, not the policy's. A lap is a
+crossing of the start/finish segment in the driving direction (`LapCounter`); a lap is an episode, and the next episode
 continues driving from where the car is (reset with a seed starts again at the start line). An operator
 intervention puts the car back on the nearest line point, aligned with the line and at rest, whenever it is more
 than `d_max` off the line; it is counted and flagged in `info`. `get_state`/`set_state` save and restore what
@@ -38,9 +40,11 @@ from rtrrl.envs.event_camera import DVSConfig, EventCamera
 from rtrrl.envs.wrappers import SteeringShift
 from rtrrl.geometry import ClosedPolyline, LapCounter, wrap_angle
 
-ACTION_LOW = (-1.0, 0.0, 0.0)  # steer, throttle, brake (the dataset's three actions)
+ACTION_LOW = (-1.0, 0.0, 0.0)  # the car's: steer, throttle, brake (the dataset's three actions)
 ACTION_HIGH = (1.0, 1.0, 1.0)
 ACTION_NAMES = ("steer", "throttle", "brake")
+POLICY_ACTION_NAMES = ("steer",)  # the policy's (`SteeringOnly`)
+CRUISE_SPEED = 1.0  # m/s, held by the car's speed control
 FRAME_SHAPE = (64, 128)  # event frame height, width
 
 
@@ -70,7 +74,7 @@ def layout_line(name: str, points: int = 1200) -> ClosedPolyline:
 
 @dataclass(frozen=True)
 class RewardConfig:
-    """r = Σ_m Q_m (slack_m − |ref_m − actual_m|), per step (refs: 0, except `ref_speed` for the speed)."""
+    """r = Σ_m Q_m (slack_m − |actual_m|), per step (every reference is 0)."""
 
     q_distance: float = 20.0
     slack_distance: float = 0.1  # m
@@ -78,16 +82,12 @@ class RewardConfig:
     slack_heading: float = 0.3  # rad
     q_steer_rate: float = 0.2
     slack_steer_rate: float = 1.0  # rad/s
-    q_speed: float = 5.0  # 0: the paper's three modalities only
-    slack_speed: float = 0.2  # m/s
-    ref_speed: float = 1.0  # m/s
 
-    def __call__(self, distance: float, heading: float, steer_rate: float, speed: float) -> tuple[float, dict]:
+    def __call__(self, distance: float, heading: float, steer_rate: float) -> tuple[float, dict]:
         parts = {
             "r_distance": self.q_distance * (self.slack_distance - abs(distance)),
             "r_heading": self.q_heading * (self.slack_heading - abs(heading)),
             "r_steer_rate": self.q_steer_rate * (self.slack_steer_rate - abs(steer_rate)),
-            "r_speed": self.q_speed * (self.slack_speed - abs(self.ref_speed - speed)),
         }
         return float(sum(parts.values())), parts
 
@@ -100,6 +100,11 @@ class CarConfig:
     max_accel: float = 3.0  # m/s² at full throttle
     max_brake: float = 4.0
     drag: float = 1.5  # 1/s: top speed max_accel / drag = 2 m/s
+
+    @property
+    def cruise_throttle(self) -> float:
+        """The throttle that holds `CRUISE_SPEED` against drag (0.5)."""
+        return self.drag * CRUISE_SPEED / self.max_accel
 
 
 @dataclass(frozen=True)
@@ -308,7 +313,7 @@ class LineTracking(gym.Env):
         self.near_index = nearest.index
         heading_error = float(wrap_angle(self.yaw - nearest.heading))
         steer_rate = (self.steer - previous_steer) / dt
-        reward, parts = cfg.reward(nearest.distance, heading_error, steer_rate, self.v)
+        reward, parts = cfg.reward(nearest.distance, heading_error, steer_rate)
         intervention = nearest.distance > cfg.d_max
         lap_finished = self.laps.update(previous_centre, centre, skip=intervention)
         if intervention:
@@ -332,10 +337,23 @@ class LineTracking(gym.Env):
         return None if self.image is None else (np.clip(self.image, 0, 1) * 255).astype(np.uint8)
 
 
+class SteeringOnly(gym.ActionWrapper):
+    """The paper's policy steers: its action (steer,) drives the car as (steer, cruise throttle, no brake)."""
+
+    def __init__(self, env: gym.Env):
+        super().__init__(env)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
+        self.throttle = env.unwrapped.config.car.cruise_throttle
+
+    def action(self, action):
+        return np.array([np.asarray(action, np.float64).reshape(-1)[0], self.throttle, 0.0])
+
+
 def make_linetracking(config: LineTrackingConfig = LineTrackingConfig(), *, shift_rad: float = 0.0,
                       shift_after_steps: int = 0) -> gym.Env:
-    """The simulator, with the steering offset δ_s (rad) added after N_s steps when `shift_rad` ≠ 0."""
-    env = LineTracking(config)
+    """The task's environment: the simulator driven by a steering policy (`SteeringOnly`), with the steering
+    offset δ_s (rad) added after N_s steps when `shift_rad` ≠ 0."""
+    env = SteeringOnly(LineTracking(config))
     if shift_rad != 0.0:
         env = SteeringShift(env, shift_rad / config.car.max_steer, shift_after_steps)
     return env

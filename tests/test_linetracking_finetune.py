@@ -42,3 +42,9 @@ def test_the_clones_are_fine_tuned_evaluated_after_and_the_shift_table_is_the_pa
     row = json.loads((shift / "linetracking_finetune.json").read_text())["lrcssm"]
     assert row["initial"] == laps[0]["return"] and row["first"] == row["best"] == laps[1]["return"]
     assert "after" not in json.loads((shift / "runs" / "lrcssm_0.json").read_text())
+
+    diverging = tmp_path / "diverging"  # rates at which the critic overflows in the first lap
+    linetracking_finetune.main([str(diverging) if a == str(out) else a for a in argv]
+                               + ["--set", "finetune.critic_lr=1e12", "--set", "finetune.actor_lr=1e12"])
+    assert "diverged" in json.loads((diverging / "runs" / "lrcssm_0.json").read_text())
+    assert "| 0 (1 diverged) |" in (diverging / "linetracking_finetune.md").read_text()

@@ -7,7 +7,8 @@ the `lt_finetune` / `lt_shift` stages), and evaluated again with the clone study
 
 Per (cell, seed) of `--cells` (default: CT-RNN and LrcSSM, the cells the paper fine-tunes): `linetracking.laps`
 laps of RTRRL from the clone CLONES/checkpoints/CELL_SEED.eqx (its weights digest is kept: another clone is
-refused), each lap's cumulative reward and interventions (the lap is the simulator's episode), then the fine-tuned
+refused; a run that diverges, `RunDiverged`, is recorded as such and counted), each lap's cumulative reward and
+interventions (the lap is the simulator's episode), then the fine-tuned
 actor evaluated on the evaluation layout, logged to MCAP and cut into laps as the clone's evaluation was, so that
 lap i after is paired with the clone's lap i. With `--stage shift` (or `shift_sun`) the run is the shift experiment
 instead (the steering offset `linetracking.shift_rad` from step `linetracking.shift_after_steps` on, for
@@ -55,12 +56,17 @@ def run_one(cell: str, seed: int, clone: str, params, args: argparse.Namespace) 
     from rtrrl.logs.laps import segment_laps
     from rtrrl.logs.reader import read_run_log
     from rtrrl.stages import run_evaluate, run_finetune
+    from rtrrl.train.lap_run import RunDiverged
 
     started = time.perf_counter()
     folder = args.out / "runs" / f"{cell}_{seed}"
-    result = run_finetune(params, TASK, cell, seed, stage=args.stage, out=folder, progress=False,
-                          checkpoint=args.clones / "checkpoints" / f"{cell}_{seed}.eqx",
-                          noise_seed=seed + args.noise_seed_offset)
+    try:
+        result = run_finetune(params, TASK, cell, seed, stage=args.stage, out=folder, progress=False,
+                              checkpoint=args.clones / "checkpoints" / f"{cell}_{seed}.eqx",
+                              noise_seed=seed + args.noise_seed_offset)
+    except RunDiverged as err:  # a result of the recipe: recorded, not evaluated, not retried
+        return save_run(args.out, {"cell": cell, "seed": seed, "clone": clone, "diverged": str(err),
+                                   "seconds": time.perf_counter() - started})
     row = {"cell": cell, "seed": seed, "clone": clone,
            "laps": [{k: lap[k] for k in LAP_KEYS if k in lap} for lap in result["laps"]]}
     if args.stage == "finetune":
@@ -94,15 +100,19 @@ def summarise(runs: list[dict], clones: dict, cells: list[str], stage: str) -> t
         lines = ["| cell | last lap before the shift | first fully shifted lap | best shifted lap | seeds |",
                  "|---|---|---|---|---|"]
     for cell in cells:
-        mine = [r for r in runs if r["cell"] == cell]
+        diverged = sum("diverged" in r for r in runs if r["cell"] == cell)
+        mine = [r for r in runs if r["cell"] == cell and "diverged" not in r]
+        seeds = f"{len(mine)}" + (f" ({diverged} diverged)" if diverged else "")
         if not mine:
+            summary[cell] = {"diverged": diverged}
+            lines.append(f"| {cell} | " + " | ".join(["—"] * (3 if stage != "finetune" else 5)) + f" | {seeds} |")
             continue
         curves = np.array([[lap["return"] for lap in r["laps"]] for r in mine])
         if stage != "finetune":
             numbers = [n for n in (shift_numbers(r["laps"]) for r in mine) if n is not None]
             row = {k: float(np.median([n[k] for n in numbers])) for k in ("initial", "first", "best")}
-            summary[cell] = row | {"per_seed": numbers}
-            lines.append(f"| {cell} | {row['initial']:.0f} | {row['first']:.0f} | {row['best']:.0f} | {len(numbers)} |")
+            summary[cell] = row | {"per_seed": numbers, "diverged": diverged}
+            lines.append(f"| {cell} | {row['initial']:.0f} | {row['first']:.0f} | {row['best']:.0f} | {seeds} |")
             continue
         before = {r["seed"]: clones[(cell, r["seed"])]["laps"] for r in mine}
         pairs = [(b["reward"], a["reward"]) for r in mine for b, a in zip(before[r["seed"]], r["after"], strict=False)]
@@ -114,13 +124,13 @@ def summarise(runs: list[dict], clones: dict, cells: list[str], stage: str) -> t
                "paired_delta": float(np.median(delta)), "rose": int(sum(d > 0 for d in delta)), "pairs": len(delta),
                "interventions_before": interventions["before"], "interventions_after": interventions["after"],
                "finetune_laps": {k: float(np.median(v)) for k, v in fine.items()},
-               "median_curve": np.median(curves, axis=0).tolist()}
+               "median_curve": np.median(curves, axis=0).tolist(), "diverged": diverged}
         summary[cell] = row
         lines.append(
             f"| {cell} | {quartiles([b for b, _ in pairs])} | {quartiles([a for _, a in pairs])} | "
             f"{row['paired_delta']:+.1f} ({row['rose']} of {row['pairs']}) | {row['interventions_before']:.1f} → "
             f"{row['interventions_after']:.1f} | " + " / ".join(f"{v:.0f}" for v in row["finetune_laps"].values())
-            + f" | {len(mine)} |")
+            + f" | {seeds} |")
     return summary, "\n".join(lines)
 
 
@@ -133,7 +143,7 @@ def figure(runs: list[dict], cells: list[str], path: Path, title: str) -> None:
 
     fig, ax = plt.subplots(figsize=(7, 3.8))
     for i, cell in enumerate(cells):
-        curves = [[lap["return"] for lap in r["laps"]] for r in runs if r["cell"] == cell]
+        curves = [[lap["return"] for lap in r["laps"]] for r in runs if r["cell"] == cell and "diverged" not in r]
         if not curves:
             continue
         colour = f"C{i}"
@@ -187,6 +197,9 @@ def main(argv=None):
         futures = [pool.submit(run_one, c, s, digests[c, s], params, args) for c, s in missing]
         for future in tqdm(futures, desc=f"LineTracking {args.stage} study", unit="run"):
             r = future.result()
+            if "diverged" in r:
+                tqdm.write(f"{r['cell']} seed {r['seed']}: {r['diverged']}")
+                continue
             tqdm.write(f"{r['cell']} seed {r['seed']}: laps " + ", ".join(f"{lap['return']:.0f}" for lap in r["laps"])
                        + ("; after " + ", ".join(f"{lap['reward']:.0f}" for lap in r["after"]) if "after" in r else "")
                        + f" ({r['seconds']:.0f} s)")

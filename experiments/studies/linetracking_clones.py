@@ -48,23 +48,30 @@ def log_file(out: Path, cell: str, seed: int) -> Path:
     return out / "logs" / f"{cell}_{seed}.mcap"
 
 
-def run_one(cell: str, seed: int, params, out: Path) -> dict:
-    """BC of one (cell, seed), its evaluation and the evaluation log's laps; written to OUT/runs/CELL_SEED.json."""
+def evaluate_laps(params, cell: str, seed: int, checkpoint: Path, log: Path) -> dict:
+    """The evaluation of `checkpoint` (`rtrrl.stages.run_evaluate`) logged to the MCAP file `log` (its summary
+    beside it), and that log cut into laps: {"episodes": the evaluation's rows, "laps": `Lap`s as dicts}."""
     from rtrrl.logs.laps import segment_laps
     from rtrrl.logs.reader import read_run_log
-    from rtrrl.stages import run_evaluate, run_pretrain
+    from rtrrl.stages import run_evaluate
+
+    log.parent.mkdir(parents=True, exist_ok=True)
+    evaluation = run_evaluate(params, TASK, cell, seed, checkpoint=checkpoint, out=log.with_suffix(".json"), log=log)
+    return {"episodes": evaluation["episodes"],
+            "laps": [dataclasses.asdict(lap) for lap in segment_laps(read_run_log(log))]}
+
+
+def run_one(cell: str, seed: int, params, out: Path) -> dict:
+    """BC of one (cell, seed), its evaluation and the evaluation log's laps; written to OUT/runs/CELL_SEED.json."""
+    from rtrrl.stages import run_pretrain
 
     started = time.perf_counter()
     checkpoint = checkpoint_file(out, cell, seed)
     history = run_pretrain(params, TASK, cell, seed, demos=out / "demos", out=checkpoint)["history"]
     trained = time.perf_counter()
-    log = log_file(out, cell, seed)
-    log.parent.mkdir(parents=True, exist_ok=True)
-    evaluation = run_evaluate(params, TASK, cell, seed, checkpoint=checkpoint, out=out / "evaluations" /
-                              f"{cell}_{seed}.json", log=log)
-    laps = [dataclasses.asdict(lap) for lap in segment_laps(read_run_log(log))]
-    return save_run(out, {"cell": cell, "seed": seed, "history": history, "episodes": evaluation["episodes"],
-                          "laps": laps, "bc_seconds": trained - started, "eval_seconds": time.perf_counter() - trained})
+    evaluated = evaluate_laps(params, cell, seed, checkpoint, log_file(out, cell, seed))
+    return save_run(out, {"cell": cell, "seed": seed, "history": history, **evaluated,
+                          "bc_seconds": trained - started, "eval_seconds": time.perf_counter() - trained})
 
 
 def kept_epoch(history: list[dict]) -> dict:

@@ -23,7 +23,6 @@ paper's three numbers: the last lap before the shift, the first fully shifted la
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import time
 from pathlib import Path
@@ -32,6 +31,7 @@ import numpy as np
 
 from experiments.common import pinned_pool, study_params
 from experiments.profiles import add_profile_argument
+from experiments.studies.linetracking_clones import evaluate_laps
 from experiments.studies.study_folder import (
     check_clone,
     check_resumable,
@@ -53,9 +53,7 @@ LAP_KEYS = ("return", "steps", "intervention", "distance", "steering_shifted")
 
 def run_one(cell: str, seed: int, clone: str, params, args: argparse.Namespace) -> dict:
     """Fine-tune one clone (and evaluate it after, at the plain stage); written to OUT/runs/CELL_SEED.json."""
-    from rtrrl.logs.laps import segment_laps
-    from rtrrl.logs.reader import read_run_log
-    from rtrrl.stages import run_evaluate, run_finetune
+    from rtrrl.stages import run_finetune
     from rtrrl.train.lap_run import RunDiverged
 
     started = time.perf_counter()
@@ -70,12 +68,8 @@ def run_one(cell: str, seed: int, clone: str, params, args: argparse.Namespace) 
     row = {"cell": cell, "seed": seed, "clone": clone,
            "laps": [{k: lap[k] for k in LAP_KEYS if k in lap} for lap in result["laps"]]}
     if args.stage == "finetune":
-        log = args.out / "logs" / f"{cell}_{seed}.mcap"
-        log.parent.mkdir(parents=True, exist_ok=True)
-        evaluation = run_evaluate(params, TASK, cell, seed, checkpoint=folder / "actor.eqx", log=log,
-                                  out=log.with_suffix(".json"))
-        row |= {"episodes": evaluation["episodes"],
-                "after": [dataclasses.asdict(lap) for lap in segment_laps(read_run_log(log))]}
+        evaluated = evaluate_laps(params, cell, seed, folder / "actor.eqx", args.out / "logs" / f"{cell}_{seed}.mcap")
+        row |= {"episodes": evaluated["episodes"], "after": evaluated["laps"]}
     return save_run(args.out, row | {"seconds": time.perf_counter() - started})
 
 

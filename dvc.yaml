@@ -167,7 +167,7 @@ stages:
 
   lt_finetune:
     matrix:
-      cell: ${linetracking.cells}
+      cell: ${linetracking.finetune_cells}
       seed: ${seeds}
     cmd: python experiments/stage.py --task linetracking finetune --cell ${item.cell} --seed ${item.seed}
     deps:
@@ -183,7 +183,7 @@ stages:
 
   lt_evaluate_finetuned:
     matrix:
-      cell: ${linetracking.cells}
+      cell: ${linetracking.finetune_cells}
       seed: ${seeds}
     cmd: python experiments/stage.py --task linetracking evaluate --model finetuned --cell ${item.cell} --seed ${item.seed}
     deps:
@@ -200,7 +200,7 @@ stages:
 
   lt_shift:
     matrix:
-      cell: ${linetracking.cells}
+      cell: ${linetracking.shift_cells}
       seed: ${seeds}
       kind: [shift, shift_sun]
     cmd: python experiments/stage.py --task linetracking ${item.kind} --cell ${item.cell} --seed ${item.seed}
@@ -219,7 +219,7 @@ stages:
     cmd: python reports/make_report.py
     deps: [params.ok, reports/make_report.py, reports/hyperparameters.py, reports/centreline_table.py, experiments/studies/archive, metrics, runs, checkpoints,
            data/carracing/demos, data/linetracking/demos]
-    params: [cells, seeds, linetracking.cells]
+    params: [cells, seeds, linetracking.cells, linetracking.finetune_cells, linetracking.shift_cells]
     outs:
       - reports/carracing:
           cache: false

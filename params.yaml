@@ -63,8 +63,10 @@ shift:            # steering offset delta_s after N_s total steps
   delta: 0.2
   after_steps: 10000
   laps: 20
-linetracking:     # the real-world experiment, simulated (model, pretrain, finetune settings shared)
-  cells: [ctrnn, lru, lrcssm]
+linetracking:     # the real-world experiment, simulated (model, pretrain and finetune settings shared but adam)
+  cells: [ctrnn, lru, lrcssm]  # cloned and evaluated
+  finetune_cells: [ctrnn, lrcssm]  # the paper fine-tunes no LRU here (its LRU clones failed)
+  shift_cells: [ctrnn]  # the paper's shift table is the CT-RNN's
   sessions: 4     # scripted non-expert sessions in MMDVS-LF layout (styles and layouts cycled)
   frames: 3000
   styles: [cautious, late, steady, wobbly]
@@ -76,5 +78,6 @@ linetracking:     # the real-world experiment, simulated (model, pretrain, finet
   laps: 10
   event_frame_every: 10
   shift_rad: 0.1           # 0.1 rad = 19 % of the steering range
-  shift_after_steps: 10000 # 100 s
+  shift_after_steps: 3500  # in the third lap, as the paper's 100 s were on its line (ours takes 14 s)
   shift_laps: 10
+  adam: true      # RTRRL's optimiser here, at finetune's rates: plain SGD overflows the LrcSSM critics

@@ -11,6 +11,7 @@ that set its size. The result is an estimate for this kind of machine (±30 %), 
 
 from __future__ import annotations
 
+import functools
 from collections import Counter
 from collections.abc import Iterable
 
@@ -47,9 +48,14 @@ STAGES = {
     "report": (30.0, 60.0, lambda p: len(p.cells) * len(p.seeds) + len(p.linetracking.cells) * len(p.seeds)),
     "check_params": (2.0, 2.0, lambda p: 1),
 }
-CARRACING_MEMBER = ("pretrain", "evaluate_pretrained", "finetune", "evaluate_finetuned", "shift", "ppo", "evaluate_ppo")
-LINETRACKING_MEMBER = ("lt_pretrain", "lt_evaluate_pretrained", "lt_finetune", "lt_evaluate_finetuned",
-                       "lt_shift@shift", "lt_shift@shift_sun")
+#: Per dvc.yaml stage family, the params key of the cells it runs for (the matrix's `cell`).
+STAGE_CELLS = {
+    **{stage: "cells" for stage in ("pretrain", "evaluate_pretrained", "finetune", "evaluate_finetuned", "shift",
+                                    "ppo", "evaluate_ppo")},
+    "lt_pretrain": "linetracking.cells", "lt_evaluate_pretrained": "linetracking.cells",
+    "lt_finetune": "linetracking.finetune_cells", "lt_evaluate_finetuned": "linetracking.finetune_cells",
+    "lt_shift@shift": "linetracking.shift_cells", "lt_shift@shift_sun": "linetracking.shift_cells",
+}
 
 
 def stage_seconds(p: Params, stage: str) -> float:
@@ -68,10 +74,8 @@ def kind_of(dvc_stage: str) -> str:
 def pipeline_stages(p: Params) -> Counter:
     """How many times each `STAGES` key runs in the whole pipeline of `p` (dvc.yaml's matrices)."""
     counts = Counter({"check_params": 1, "demos": 1, "lt_demos": 1, "report": 1})
-    for stage in CARRACING_MEMBER:
-        counts[stage] += len(p.cells) * len(p.seeds)
-    for stage in LINETRACKING_MEMBER:
-        counts[stage] += len(p.linetracking.cells) * len(p.seeds)
+    for stage, key in STAGE_CELLS.items():
+        counts[stage] += len(functools.reduce(getattr, key.split("."), p)) * len(p.seeds)
     return counts
 
 
@@ -90,13 +94,33 @@ QUEUE_S, RESTORE_S = 25.0, 60.0
 
 
 def with_jobs(p: Params, total: float, jobs: int, members: int | None = None) -> float:
-    """The wall time of `total` seconds of stages with `jobs` (cell, seed) members side by side (repro.py): the
-    members share the cores; the demonstrations, the report and the queueing of each of the `members` (default: all
-    of the pipeline's) do not."""
+    """The wall time of `total` seconds of stages with `jobs` members side by side (repro.py): the members and
+    the queueing of each of the `members` (default: all of the pipeline's) share the cores; the demonstrations and
+    the report do not."""
     if members is None:
-        members = len(set(p.cells) | set(p.linetracking.cells)) * len(p.seeds)
+        members = len(pipeline_members(p))
     serial = stage_seconds(p, "demos") + stage_seconds(p, "lt_demos") + stage_seconds(p, "report")
-    return serial + max(total - serial, 0.0) / max(jobs, 1) + QUEUE_S * members + RESTORE_S
+    return serial + (max(total - serial, 0.0) + QUEUE_S * members) / max(jobs, 1) + RESTORE_S
+
+
+def member_of(dvc_stage: str) -> str | None:
+    """The member (repro.py's unit of work: one task's stages of one cell and seed) of a dvc.yaml matrix stage:
+    `finetune@lru-0` → lru-0, `lt_shift@ctrnn-0-shift_sun` → lt-ctrnn-0; None outside the matrices."""
+    name, at, item = dvc_stage.partition("@")
+    if not at:
+        return None
+    cell, seed = item.split("-")[:2]
+    return f"{'lt-' if name.startswith('lt_') else ''}{cell}-{seed}"
+
+
+def pipeline_members(p: Params) -> set[str]:
+    """Every member of the whole pipeline of `p`."""
+    members = set()
+    for key in set(STAGE_CELLS.values()):
+        prefix = "lt-" if key.startswith("linetracking.") else ""
+        members |= {f"{prefix}{cell}-{seed}" for cell in functools.reduce(getattr, key.split("."), p)
+                    for seed in p.seeds}
+    return members
 
 
 def duration(s: float) -> str:

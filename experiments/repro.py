@@ -1,12 +1,13 @@
-"""`dvc repro` with the (cell, seed) matrix side by side on N cores, by DVC's own queue and run cache.
+"""`dvc repro` with the matrix stages side by side on N cores, by DVC's own queue and run cache.
 
-    python experiments/repro.py --jobs 2        # what `dvc repro` does, with 2 matrix members at a time
+    python experiments/repro.py --jobs 2        # what `dvc repro` does, with 2 members at a time
     python experiments/repro.py --dry           # the members it would queue and how long they take, nothing else
 
 1. `dvc repro` of the stages that no matrix member owns (the demonstrations), in the workspace.
-2. One queued DVC experiment per (cell, seed) whose stages are not up to date: `dvc exp run --queue` with
-   that member's stages as targets (pretrain@CELL-SEED, evaluate_pretrained@CELL-SEED, ... and the
-   LineTracking ones). `dvc queue start --jobs N`, once N members are queued, runs them side by side, each
+2. One queued DVC experiment per member (one task's stages of one cell and seed: CELL-SEED for CarRacing's
+   pretrain@CELL-SEED, evaluate_pretrained@CELL-SEED, ..., lt-CELL-SEED for LineTracking's) whose stages are not
+   up to date: `dvc exp run --queue` with that member's stages as targets, the longest members first
+   (experiments/estimate.py). `dvc queue start --jobs N`, once N members are queued, runs them side by side, each
    in a temporary copy of the workspace (the tracked files, with their uncommitted changes; untracked files
    are not copied), and every stage that finishes goes to DVC's run cache. Their MLflow runs go to the workspace's
    mlflow.db (DVC sets DVC_ROOT to the workspace), under one parent run per stage.
@@ -24,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import statistics
 import subprocess
 import sys
@@ -31,11 +33,16 @@ import time
 from collections import defaultdict
 from pathlib import Path
 
-PREFIX = "matrix-"  # the names of this command's queued experiments: matrix-CELL-SEED
+PREFIX = "matrix-"  # the names of this command's queued experiments: matrix-MEMBER
 
 
 def dvc(*args: str, capture: bool = True) -> str:
-    result = subprocess.run(["dvc", *args], capture_output=capture, text=True)
+    # the dvc of this Python's environment (an activated or not virtual environment), else the one on PATH
+    beside = Path(sys.executable).with_name("dvc")
+    executable = str(beside) if beside.exists() else shutil.which("dvc")
+    if executable is None:
+        sys.exit("error: dvc is not installed: pip install -e . (README) installs it")
+    result = subprocess.run([executable, *args], capture_output=capture, text=True)
     if result.returncode != 0:
         detail = f"\n{result.stdout}{result.stderr}" if capture else ""
         sys.exit(f"error: `dvc {' '.join(args)}` failed with exit code {result.returncode}{detail}")
@@ -43,17 +50,20 @@ def dvc(*args: str, capture: bool = True) -> str:
 
 
 def members(stage_names: list[str]) -> tuple[list[str], dict[str, list[str]]]:
-    """(stages outside the matrix, {"CELL-SEED": its stages}) from `dvc stage list` names: a matrix stage is
-    NAME@CELL-SEED or NAME@CELL-SEED-KIND (dvc.yaml's matrices list `cell` and `seed` first)."""
+    """(stages outside the matrix, {member: its stages}) from `dvc stage list` names: a member is one task's
+    stages of one (cell, seed), CELL-SEED for CarRacing and lt-CELL-SEED for LineTracking (a matrix stage is
+    NAME@CELL-SEED or NAME@CELL-SEED-KIND: dvc.yaml's matrices list `cell` and `seed` first)."""
+    from experiments.estimate import member_of
+
     shared, matrix = [], defaultdict(list)
     for name in stage_names:
         if "@" not in name:
             shared.append(name)
             continue
-        cell, seed, *_ = name.split("@", 1)[1].split("-")
-        if not seed.isdigit():
+        item = name.split("@", 1)[1].split("-")
+        if len(item) < 2 or not item[1].isdigit():
             sys.exit(f"error: matrix stage {name!r} in dvc.yaml: its matrix must start with `cell` and `seed`")
-        matrix[f"{cell}-{seed}"].append(name)
+        matrix[member_of(name)].append(name)
     return shared, dict(matrix)
 
 
@@ -128,16 +138,21 @@ def timing_table(seconds: dict[str, list[float]], wall: float | None, jobs: int)
     return "\n".join(lines)
 
 
-def time_line(stages: set[str], members: int, jobs: int) -> str:
-    """How long the stages to run take (experiments/estimate.py), before they start."""
-    from experiments.estimate import duration, seconds, with_jobs
-    from experiments.profiles import profile_label
+def workspace_params():
+    """The workspace's params.yaml, or exit with its error in one line."""
     from rtrrl.config import ConfigError, load_params
 
     try:
-        params = load_params(Path("params.yaml"))
+        return load_params(Path("params.yaml"))
     except ConfigError as err:
         sys.exit(f"error: {err}")
+
+
+def time_line(params, stages: set[str], members: int, jobs: int) -> str:
+    """How long the stages to run take (experiments/estimate.py), before they start."""
+    from experiments.estimate import duration, seconds, with_jobs
+    from experiments.profiles import profile_label
+
     total = seconds(params, stages)
     return (f"params.yaml (profile {profile_label(Path('params.yaml'), params)}): {len(stages)} stages to run, "
             f"{duration(with_jobs(params, total, jobs, members))} with --jobs {jobs} "
@@ -158,21 +173,25 @@ def main(argv=None):
     if args.times:
         print(timing_table(stage_times(), None, args.jobs))
         return
+    from experiments.estimate import seconds
+
+    params = workspace_params()
     shared, matrix = members(dvc("stage", "list", "--name-only").split())
     changed = changed_stages()
     inputs = [name for name in upstream_of_matrix(shared, matrix) if name in changed]
-    print(time_line(changed, sum(bool(changed & set(stages)) for stages in matrix.values()), args.jobs), flush=True)
+    to_run = sum(bool(changed & set(stages)) for stages in matrix.values())
+    print(time_line(params, changed, to_run, args.jobs), flush=True)
     if args.dry:
         print(f"inputs to make first: {', '.join(inputs) or 'none'} (the members are judged after them)")
     elif inputs:  # before the members, or each member's experiment would make them again
         dvc("repro", *inputs, capture=False)
         changed = changed_stages()
     todo = {key: stages for key, stages in matrix.items() if changed & set(stages)}
-    # the members with the most stages first (LineTracking's cells also run its stages), so that the last
-    # member to start is a short one and no core waits long on it (smoke: 3 members on 2 jobs, 9.1 min
-    # with LrcSSM, the longest, last)
-    todo = dict(sorted(todo.items(), key=lambda item: -len(item[1])))
-    print(f"{len(todo)} of {len(matrix)} (cell, seed) members to run: {', '.join(todo) or 'none'}")
+    # the longest members first (experiments/estimate.py), so that the last ones to start are short and no core
+    # waits long on the other's last member
+    todo = dict(sorted(todo.items(), key=lambda item: -seconds(params, changed & set(item[1]))))
+    print(f"{len(todo)} of {len(matrix)} members (one task's stages of a cell and seed) to run: "
+          f"{', '.join(todo) or 'none'}")
     if args.dry:
         return
     from rtrrl.tracking import ensure_experiment

@@ -157,7 +157,11 @@ Layout = Literal["bean", "oval", "squircle"]
 class LineTrackingParams:
     """The LineTracking experiment; model, pretraining and RTRRL settings are shared with CarRacing."""
 
-    cells: list[str] = field(default_factory=lambda: ["ctrnn", "lru", "lrcssm"])
+    cells: list[str] = field(default_factory=lambda: ["ctrnn", "lru", "lrcssm"])  # cloned and evaluated
+    # fine-tuned (the paper fine-tunes no LRU here: its LRU clones failed), and given the two shifts (the paper's
+    # shift table is the CT-RNN's); each a subset of `cells`, whose clones they start from
+    finetune_cells: list[str] = field(default_factory=lambda: ["ctrnn", "lrcssm"])
+    shift_cells: list[str] = field(default_factory=lambda: ["ctrnn"])
     sessions: int = num(4, ge=1)  # demonstration sessions (MMDVS-LF session folders)
     frames: int = num(3000, ge=16)  # frames per session (100 Hz)
     styles: list[DriverStyle] = field(default_factory=lambda: ["cautious", "late", "steady", "wobbly"])
@@ -169,8 +173,11 @@ class LineTrackingParams:
     laps: int = num(10, ge=1)
     event_frame_every: int = num(10, ge=0)  # MCAP: log every N-th event frame
     shift_rad: float = num(0.1, ge=-0.26, le=0.26)  # steering offset δ_s
-    shift_after_steps: int = num(10_000, ge=0)  # N_s (paper: after 100 s at 100 Hz)
+    shift_after_steps: int = num(3_500, ge=0)  # N_s: in the third lap, as the paper's 100 s were on its line
     shift_laps: int = num(10, ge=1)
+    # RTRRL's optimiser here (finetune.adam's place; finetune's rates): plain SGD at the paper's rates overflows
+    # every LrcSSM critic within 400 steps on this reward's scale (docs/notebook.md)
+    adam: bool = True
 
 
 @dataclass(frozen=True)
@@ -191,6 +198,11 @@ class Params:
             unknown = [c for c in cells if c not in CELLS]
             if unknown:
                 raise ConfigError(f"{key}: unknown cell type(s) {unknown}; choose from {sorted(CELLS)}")
+        for key in ("finetune_cells", "shift_cells"):
+            extra = [c for c in getattr(self.linetracking, key) if c not in self.linetracking.cells]
+            if extra:
+                raise ConfigError(f"linetracking.{key}: {extra} not in linetracking.cells "
+                                  f"{self.linetracking.cells} (their clones are what it starts from)")
         try:  # both tasks pretrain with these settings
             check_censored(self.pretrain.censor)
         except ValueError as err:

@@ -8,6 +8,7 @@ output (a history, a summary, trajectories, an MCAP log) is written only when gi
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from collections.abc import Callable
 from pathlib import Path
@@ -205,8 +206,9 @@ def run_finetune(params: Params, task: Task, cell: str | None, seed: int, *, sta
     shifted = stage in SHIFTED
     laps = task.setting(params, "shift_laps" if shifted else "laps")
     shift = (task.setting(params, "shift_delta"), task.setting(params, "shift_after")) if shifted else None
-    algorithm = PPOLaps(PPOConfig.of(params.finetune, params.ppo)) if stage == "ppo" else \
-        RTRRL(params.finetune.agent_config(), tune_encoder=params.finetune.encoder == "tuned")
+    finetune = dataclasses.replace(params.finetune, adam=task.setting(params, "adam"))
+    algorithm = PPOLaps(PPOConfig.of(finetune, params.ppo)) if stage == "ppo" else \
+        RTRRL(finetune.agent_config(), tune_encoder=finetune.encoder == "tuned")
     log = log_path(out) if task.logs_mcap else None
     env = task.make_env(params, shift=shift, sun=stage == "shift_sun", log=log,
                         run=run_record(params, stage, spec.cell, seed, checkpoint), learner=True)

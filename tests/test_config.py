@@ -26,7 +26,8 @@ def test_params_yaml_is_the_paper_profile_and_the_other_profiles_parse_over_it()
     assert paper.seeds == [0, 1, 2, 3, 4] and paper.cells == ["ctrnn", "lru", "lrcssm"]
     assert paper.finetune.actor_lr == 1e-6 and paper.finetune.critic_lr == 1e-5 and paper.finetune.penalty == 1e-5
     assert paper.finetune.gamma == 0.99 and paper.finetune.lam == 0.95 and paper.finetune.laps == 10
-    assert paper.linetracking.shift_rad == 0.1 and paper.linetracking.shift_after_steps == 10_000  # 0.1 rad after 100 s
+    # 0.1 rad in the third lap (the paper: after 100 s, "typically during the third lap"; our laps take ≈ 14 s)
+    assert paper.linetracking.shift_rad == 0.1 and paper.linetracking.shift_after_steps == 3_500
     profile = lambda name: load_params(ROOT / "params.yaml", ROOT / f"experiments/profiles/{name}.yaml")
     smoke = profile("smoke")
     assert smoke.seeds == [0] and smoke.finetune.gamma == 0.99  # overrides on top of the paper profile
@@ -72,6 +73,9 @@ def test_the_recommended_profile_is_trial_35_with_correlated_noise_on_paper_like
         ({"linetracking": {"styles": ["steady", "reckless"]}}, r"linetracking.styles\[1\]: 'reckless' is not one of"),
         ({"linetracking": {"shift_rad": 0.5}}, "linetracking.shift_rad: 0.5 is above the maximum 0.26"),
         ({"linetracking": {"cells": ["gru"]}}, "linetracking.cells: unknown cell type"),
+        ({"linetracking": {"cells": ["ctrnn"], "finetune_cells": ["ctrnn", "lrcssm"]}},
+         r"linetracking.finetune_cells: \['lrcssm'\] not in linetracking.cells \['ctrnn'\]"),
+        ({"linetracking": {"shift_cells": ["gru"]}}, r"linetracking.shift_cells: \['gru'\] not in linetracking.cells"),
         ({"pretrain": {"select_by": "loss"}}, "pretrain.select_by: 'loss' is not one of"),
         ({"pretrain": {"censor": ["brake", "throttle"]}}, r"pretrain.censor: unknown action dimension\(s\) "
                                                           r"\['throttle'\]: choose from \['steer', 'gas', 'brake'\]"),

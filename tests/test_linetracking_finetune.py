@@ -48,3 +48,20 @@ def test_the_clones_are_fine_tuned_evaluated_after_and_the_shift_table_is_the_pa
                                + ["--set", "finetune.critic_lr=1e12", "--set", "finetune.actor_lr=1e12"])
     assert "diverged" in json.loads((diverging / "runs" / "lrcssm_0.json").read_text())
     assert "| 0 (1 diverged) |" in (diverging / "linetracking_finetune.md").read_text()
+
+
+def test_linetracking_adam_not_finetune_adam_picks_its_optimiser(tmp_path):
+    """LineTracking's RTRRL steps with Adam or plain SGD as `linetracking.adam` says, whatever `finetune.adam`."""
+    clones = tmp_path / "clones"
+    linetracking_clones.main(["--cells", "lrcssm", "--seeds", "0", "--jobs", "1", "--out", str(clones), *TINY])
+
+    def laps(name: str, *sets: str) -> list[float]:
+        out = tmp_path / name
+        linetracking_finetune.main(["--clones", str(clones), "--cells", "lrcssm", "--seeds", "0", "--jobs", "1",
+                                    "--out", str(out), *TINY, *FINETUNE,
+                                    *[a for s in sets for a in ("--set", s)]])
+        return [lap["return"] for lap in json.loads((out / "runs" / "lrcssm_0.json").read_text())["laps"]]
+
+    adam = laps("adam", "linetracking.adam=true", "finetune.adam=false")
+    assert laps("adam-too", "linetracking.adam=true", "finetune.adam=true") == adam
+    assert laps("sgd", "linetracking.adam=false", "finetune.adam=true") != adam

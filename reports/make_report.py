@@ -376,6 +376,11 @@ def summary_lines(cells: list[str], ours: dict[str, dict[str, list[float]]], lt_
     return lines + [""]
 
 
+def mean_or_dash(values) -> str:
+    """The mean to 2 decimals, or a dash where there is nothing (a cell that is not fine-tuned)."""
+    return f"{np.mean(values):.2f}" if values else "—"
+
+
 def markdown(p, group: str, sections: list[dict]) -> str:
     cr, lt = sections  # in the order of `sections_of`
     lines = [
@@ -430,16 +435,17 @@ def markdown(p, group: str, sections: list[dict]) -> str:
     q = p.linetracking
     lines += [
         "## LineTracking (simulated RoboRacer, event camera)", "",
-        f"Cells {', '.join(q.cells)}; seeds {p.seeds}; {q.laps} fine-tuning laps on the `{q.layout}` line; "
+        f"Cells {', '.join(q.cells)} cloned, {', '.join(q.finetune_cells)} fine-tuned, {', '.join(q.shift_cells)} "
+        f"shifted; seeds {p.seeds}; {q.laps} fine-tuning laps on the `{q.layout}` line; "
         f"evaluation: {q.eval_laps} consecutive laps from the start line; operator intervention beyond {q.d_max} m.",
         "",
     ]
     _pretraining_and_evaluation(lt, lines)
     lines += ["", "Interventions per evaluation lap (mean over laps and seeds):", "",
               "| cell | pretrained | fine-tuned |", "|---|---|---|"]
-    for cell in q.cells:
-        b, a = lt["interventions_before"].get(cell) or [np.nan], lt["interventions_after"].get(cell) or [np.nan]
-        lines.append(f"| {cell} | {np.mean(b):.2f} | {np.mean(a):.2f} |")
+    for cell in q.cells:  # the paper fine-tunes no LRU here (linetracking.finetune_cells)
+        lines.append(f"| {cell} | {mean_or_dash(lt['interventions_before'].get(cell))} | "
+                     f"{mean_or_dash(lt['interventions_after'].get(cell))} |")
     lines += ["", "![evaluation](linetracking/eval_boxplot.png)", "", "### Fine-tuning", "",
               "![laps](linetracking/finetune_laps.png)", "",
               "![interventions](linetracking/finetune_intervention.png)", "",

@@ -3,6 +3,8 @@ evaluated model, the median over seeds × evaluation tracks of the car's offset 
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
 from rtrrl.envs.carracing import make_carracing, track_keypoints
@@ -12,13 +14,24 @@ from rtrrl.envs.centreline import corner_split
 MODELS = (("pretrained", "pretrained"), ("finetuned", "RTRRL"), ("ppo", "PPO"))
 
 
+def trajectories(section, model: str, cell: str, seed: int) -> Path:
+    """The evaluation trajectories (.npz) of `model` for (cell, seed)."""
+    return section.task.outputs.run(f"eval_{model}", cell, seed, ".npz")
+
+
+def trajectory_files(section) -> list[Path]:
+    """Every evaluation trajectory file that the table reads (those that are there)."""
+    return [path for cell in section.cells for model, _ in MODELS for seed in section.seeds
+            if (path := trajectories(section, model, cell, seed)).exists()]
+
+
 def episode_splits(section, model: str, cell: str, keypoints) -> list[dict]:
     """`corner_split` of every evaluation episode of `model` for `cell` over the section's seeds;
     `keypoints(track seed)` gives the track's centreline."""
     splits = []
     for seed in section.seeds:
         metrics = section.metrics(f"eval_{model}", cell, seed)
-        path = section.task.outputs.run(f"eval_{model}", cell, seed, ".npz")
+        path = trajectories(section, model, cell, seed)
         if metrics is None or not path.exists():
             continue
         with np.load(path) as traces:

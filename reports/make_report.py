@@ -6,6 +6,14 @@ same page as reports/report.html, which opens in a browser).
 Reads metrics/, runs/, checkpoints/ and the demonstrations of both tasks (CarRacing: reports/carracing/,
 LineTracking: reports/linetracking/, with lap tables segmented from the MCAP run logs); every number in the
 page comes from files that the pipeline's stages wrote, and each stage's MLflow child run has the same numbers.
+
+From an export of a run's results (`reports/export_results.py`, no checkpoints, demonstrations or MCAP logs),
+run it inside the export's folder, which has the workspace's layout:
+
+    cd FOLDER && python REPO/reports/make_report.py
+
+The lap tables then come from the exported `laps_from_log.json` beside each log, and the autoencoder figures,
+which need a checkpoint and demonstrations, stay as exported; the rest is made again, the same.
 """
 
 from __future__ import annotations
@@ -15,7 +23,7 @@ import hashlib
 import json
 import sys
 import warnings
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import jax
@@ -26,12 +34,12 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from reports.centreline_table import centreline_lines  # noqa: E402
+from reports.centreline_table import centreline_lines, trajectory_files  # noqa: E402
 from reports.hyperparameters import hyperparameter_lines  # noqa: E402
 from rtrrl.autoencoder import pooled  # noqa: E402
 from rtrrl.checkpoint import load_model  # noqa: E402
 from rtrrl.config import ConfigError, load_params  # noqa: E402
-from rtrrl.logs.laps import segment_laps  # noqa: E402
+from rtrrl.logs.laps import Lap, segment_laps  # noqa: E402
 from rtrrl.logs.reader import RunLogError, read_run_log  # noqa: E402
 from rtrrl.paper import CARRACING_AFTER_FINETUNING, CARRACING_SHIFT  # noqa: E402
 from rtrrl.plots import band_plot, grouped_boxplot  # noqa: E402
@@ -60,6 +68,11 @@ class Section:
 
     def metrics(self, stage: str, cell: str, seed: int):
         return read_json(self.task.outputs.metrics(stage, cell, seed))
+
+    @property
+    def shown(self) -> tuple[str, int]:
+        """The (cell, seed) whose evaluation trajectories the report draws: the last cell, the first seed."""
+        return self.cells[-1], self.seeds[0]
 
 
 def sections_of(p) -> list[Section]:
@@ -195,14 +208,19 @@ def draw_trace(ax, trace: np.ndarray, color, label: str, interventions: bool):
         ax.scatter(trace[hit, 0], trace[hit, 1], color="black", marker="x", s=30, zorder=3)
 
 
-def figure_trajectories(t: Section, out: Path, laps_shown: int = 5) -> str | None:
-    """The first `laps_shown` fine-tuning laps of the initially poorest run of the last cell (the paper: "an
-    originally suboptimal policy"); returns the run folder it drew."""
+def trajectory_run(t: Section) -> tuple[str, int] | None:
+    """(cell, seed) of the fine-tuning run whose laps `figure_trajectories` draws: the initially poorest run of the
+    last cell (the paper: "an originally suboptimal policy"); None without a fine-tuning lap."""
     cell = t.cells[-1]
     runs = [(laps[0]["return"], s) for s in t.seeds if (laps := t.laps("finetune", cell, s))]
-    if not runs:
+    return (cell, min(runs)[1]) if runs else None
+
+
+def figure_trajectories(t: Section, out: Path, laps_shown: int = 5) -> str | None:
+    """The first `laps_shown` fine-tuning laps of `trajectory_run`; returns the run folder it drew."""
+    if (run := trajectory_run(t)) is None:
         return None
-    seed = min(runs)[1]
+    cell, seed = run
     folder = t.task.outputs.run("finetune", cell, seed)
     with np.load(folder / "laps.npz") as data:
         laps = [data[k] for k in sorted(data.files)][:laps_shown]
@@ -218,12 +236,31 @@ def figure_trajectories(t: Section, out: Path, laps_shown: int = 5) -> str | Non
     return str(folder)
 
 
-def figure_eval_trajectories(t: Section, out: Path, cell: str, seed: int) -> list[str]:
-    """The evaluation episodes of (cell, seed) before and after fine-tuning, side by side (interventions marked
-    where the task has them); returns the files it drew."""
-    files = [t.task.outputs.run(f"eval_{model}", cell, seed, ".npz") for model in ("pretrained", "finetuned")]
-    if not all(f.exists() for f in files):
+def eval_trajectory_files(t: Section) -> list[Path]:
+    """The evaluation trajectories that `figure_eval_trajectories` draws: those of `t.shown` before and after
+    fine-tuning; none unless both are there."""
+    files = [t.task.outputs.run(f"eval_{model}", *t.shown, ".npz") for model in ("pretrained", "finetuned")]
+    return files if all(f.exists() for f in files) else []
+
+
+def trajectory_data(p) -> list[Path]:
+    """Every trajectory file (.npz) that the report reads: CarRacing's for the centreline table, each task's for
+    its trajectory figures (reports/export_results.py copies these)."""
+    carracing, *_ = sections = sections_of(p)  # the centreline table is CarRacing's (`markdown`)
+    files = trajectory_files(carracing)
+    for t in sections:
+        if run := trajectory_run(t):
+            files.append(t.task.outputs.run("finetune", *run) / "laps.npz")
+        files += eval_trajectory_files(t)
+    return sorted(set(files))
+
+
+def figure_eval_trajectories(t: Section, out: Path) -> list[str]:
+    """The evaluation episodes of `eval_trajectory_files` side by side (interventions marked where the task has
+    them); returns the files it drew."""
+    if not (files := eval_trajectory_files(t)):
         return []
+    cell, seed = t.shown
     fig, axes = plt.subplots(1, 2, figsize=(9, 4.5), sharex=True, sharey=True)
     for ax, path, title in zip(axes, files, ("pretrained", "fine-tuned")):
         with np.load(path) as data:
@@ -258,6 +295,8 @@ def _shown(image: np.ndarray) -> np.ndarray:
 
 
 def figure_autoencoder(t: Section, out: Path):
+    """Frames and their reconstructions, demonstrated and predicted actions; without the checkpoint or the
+    demonstrations (an export) it draws nothing, and figures drawn before stay."""
     ckpt = t.task.outputs.checkpoint(t.cells[-1], t.seeds[0])
     demos = t.task.outputs.demos
     if not ckpt.exists() or not demos.exists():
@@ -294,21 +333,41 @@ def figure_autoencoder(t: Section, out: Path):
     plt.close(fig)
 
 
+#: A run folder's lap tables of its MCAP logs, where an export (reports/export_results.py) keeps them instead.
+LOG_LAPS = "laps_from_log.json"
+
+
+def segment_logs(folder: Path) -> list[tuple[str, Lap, list[str]]]:
+    """(log name, lap, the warnings reading the log gave) of every lap in the folder's MCAP logs."""
+    laps = []
+    for log in sorted(folder.glob("log*.mcap")):
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            try:
+                laps += [(log.name, lap, [str(w.message) for w in caught]) for lap in segment_laps(read_run_log(log))]
+            except RunLogError as err:  # e.g. damaged before its first pose: no lap to show
+                print(f"warning: {err}", file=sys.stderr)
+    return laps
+
+
+def log_laps_json(laps: list[tuple[str, Lap, list[str]]]) -> str:
+    """`segment_logs`'s laps as the JSON file `LOG_LAPS` (every field, so that the tables come out the same)."""
+    return json.dumps([{"log": name, "lap": asdict(lap), "warnings": warns} for name, lap, warns in laps], indent=1)
+
+
+def log_laps(folder: Path) -> list[tuple[str, Lap, list[str]]]:
+    """`segment_logs` of the folder; where it has no log but an exported `LOG_LAPS`, the laps in that."""
+    exported = folder / LOG_LAPS
+    if any(folder.glob("log*.mcap")) or not exported.exists():
+        return segment_logs(folder)
+    return [(row["log"], Lap(**row["lap"]), row["warnings"]) for row in json.loads(exported.read_text())]
+
+
 def mcap_lap_tables(t: Section, seed: int) -> dict[str, list]:
     """Per cell: the laps segmented from its fine-tuning run's MCAP logs (seed `seed`)."""
     tables = {}
     for cell in t.cells:
-        logs = sorted(t.task.outputs.run("finetune", cell, seed).glob("log*.mcap"))
-        laps = []
-        for log in logs:
-            with warnings.catch_warnings(record=True) as caught:
-                warnings.simplefilter("always")
-                try:
-                    laps += [(log.name, lap, [str(w.message) for w in caught])
-                             for lap in segment_laps(read_run_log(log))]
-                except RunLogError as err:  # e.g. damaged before its first pose: no lap to show
-                    print(f"warning: {err}", file=sys.stderr)
-        if laps:
+        if laps := log_laps(t.task.outputs.run("finetune", cell, seed)):
             tables[cell] = laps
     return tables
 
@@ -485,7 +544,7 @@ def task_figures(t: Section, out: Path, p) -> dict:
         figure_eval_per_lap(t, figures, "finetune", f"Evaluation after each RTRRL lap ({t.title})")
     figure_diagnostics(t, figures)
     section = {"outputs": t, "before": before, "after": after, "trajectories": figure_trajectories(t, figures),
-               "eval_trajectories": figure_eval_trajectories(t, figures, t.cells[-1], t.seeds[0])}
+               "eval_trajectories": figure_eval_trajectories(t, figures)}
     figure_autoencoder(t, figures)
     if "intervention" in t.task.summed_info:
         figure_finetune(t, figures, "finetune", "Interventions per lap", key="intervention", ylabel="interventions")

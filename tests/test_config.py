@@ -126,6 +126,7 @@ def test_every_section_and_key_is_required(tmp_path, dotted, message):
 COMMANDS = {  # every command that reads params.yaml, each given a params file without finetune.lam
     "stage": ["experiments/stage.py", "finetune", "--cell", "lru", "--seed", "0", "--params"],
     "report": ["reports/make_report.py", "--out", "{tmp}/reports", "--params"],
+    "export": ["reports/export_results.py", "--out", "{tmp}/export", "--params"],
     "bayes": ["sweeps/bayes.py", "--trials", "1", "--params"],
     "grid": ["sweeps/grid.py", "--params"],
 }

@@ -25,13 +25,19 @@ def run(cmd, cwd, env):
     return result
 
 
-@pytest.mark.slow
-def test_smoke_pipeline_with_dvc_repro_in_a_clone(tmp_path):
+def profiled_clone(tmp_path: Path, *profiles: str) -> tuple[Path, dict]:
+    """A fresh clone of the repository with params.yaml of `profiles`, and the environment to run it in."""
     clone = tmp_path / "clone"
     subprocess.run(["git", "clone", "-q", str(ROOT), str(clone)], check=True)
     env = {**os.environ, "DVC_NO_ANALYTICS": "1", "PYTHONPATH": str(clone)}
     env.pop("MLFLOW_TRACKING_URI", None)
-    run([sys.executable, "experiments/profile.py", "smoke"], clone, env)
+    run([sys.executable, "experiments/profile.py", *profiles], clone, env)
+    return clone, env
+
+
+@pytest.mark.slow
+def test_smoke_pipeline_with_dvc_repro_in_a_clone(tmp_path):
+    clone, env = profiled_clone(tmp_path, "smoke")
     timings = run([sys.executable, "experiments/repro.py", "--jobs", "2", "--poll", "1"], clone, env).stdout
     assert "| pretrain | 3 |" in timings and "| linetracking_pretrain | 1 |" in timings and "wall " in timings
     times = run([sys.executable, "experiments/repro.py", "--times"], clone, env).stdout  # the same, from MLflow
@@ -112,11 +118,7 @@ def test_the_recommended_profile_builds_paper_like_clones_and_fine_tunes_them_wi
 
     from rtrrl.checkpoint import load_model
 
-    clone = tmp_path / "clone"
-    subprocess.run(["git", "clone", "-q", str(ROOT), str(clone)], check=True)
-    env = {**os.environ, "DVC_NO_ANALYTICS": "1", "PYTHONPATH": str(clone)}
-    env.pop("MLFLOW_TRACKING_URI", None)
-    run([sys.executable, "experiments/profile.py", "smoke", "recommended"], clone, env)
+    clone, env = profiled_clone(tmp_path, "smoke", "recommended")
     run(["dvc", "repro", "finetune@lrcssm-0"], clone, env)  # with the stages it needs: demos, pretrain
     *_, meta = load_model(clone / "checkpoints/pretrain/lrcssm_0.eqx")
     history = meta["history"]

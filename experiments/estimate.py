@@ -39,12 +39,14 @@ STAGES = {
     "ppo": (22.0, 193.0, lambda p: _fine_tuning_steps(p, p.finetune.laps)),
     "evaluate_ppo": (3.3, 18.0, lambda p: len(p.env.eval_tracks) * p.env.lap_steps),
     "lt_demos": (0.5, 16.0, lambda p: p.linetracking.sessions * p.linetracking.frames),
-    "lt_pretrain": (12.0, 850.0, lambda p: p.pretrain.epochs * p.linetracking.sessions * p.linetracking.frames),
-    "lt_evaluate_pretrained": (3.9, 18.0, lambda p: p.linetracking.eval_laps * p.linetracking.max_lap_steps),
-    "lt_finetune": (10.4, 47.0, lambda p: p.linetracking.laps * p.linetracking.max_lap_steps),
-    "lt_evaluate_finetuned": (3.8, 11.0, lambda p: p.linetracking.eval_laps * p.linetracking.max_lap_steps),
-    "lt_shift@shift": (5.0, 40.0, lambda p: p.linetracking.shift_laps * p.linetracking.max_lap_steps),
-    "lt_shift@shift_sun": (5.2, 60.0, lambda p: p.linetracking.shift_laps * p.linetracking.max_lap_steps),
+    # LineTracking since the policy steers alone (2026-12-24, the studies' medians with 2 jobs, which call the same
+    # stage functions: archive/2026-12-24_linetracking-clones, -finetune-adam, -shift-third-lap)
+    "lt_pretrain": (12.0, 427.0, lambda p: p.pretrain.epochs * p.linetracking.sessions * p.linetracking.frames),
+    "lt_evaluate_pretrained": (3.9, 7.0, lambda p: p.linetracking.eval_laps * p.linetracking.max_lap_steps),
+    "lt_finetune": (10.4, 23.0, lambda p: p.linetracking.laps * p.linetracking.max_lap_steps),
+    "lt_evaluate_finetuned": (3.8, 7.0, lambda p: p.linetracking.eval_laps * p.linetracking.max_lap_steps),
+    "lt_shift@shift": (5.0, 30.0, lambda p: p.linetracking.shift_laps * p.linetracking.max_lap_steps),
+    "lt_shift@shift_sun": (5.2, 30.0, lambda p: p.linetracking.shift_laps * p.linetracking.max_lap_steps),
     "report": (30.0, 60.0, lambda p: len(p.cells) * len(p.seeds) + len(p.linetracking.cells) * len(p.seeds)),
     "check_params": (2.0, 2.0, lambda p: 1),
 }

@@ -15,8 +15,8 @@ os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(Path(__file__).resolve().
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.1")
 os.environ.setdefault("JAX_COMPILATION_CACHE_MAX_SIZE", str(1 << 30))  # bounded, and the cache then locks its files
 
-LONGEST_FIRST = ["test_pipeline.py", "test_export_results.py", "test_agent_finetuning.py", "test_sweeps.py",
-                 "test_carracing.py", "test_linetracking_pipeline.py", "test_fast_carracing.py"]
+LONGEST_FIRST = ["test_pipeline.py", "test_agent_finetuning.py", "test_sweeps.py", "test_carracing.py",
+                 "test_linetracking_pipeline.py", "test_fast_carracing.py"]
 
 
 def pytest_collection_modifyitems(items):

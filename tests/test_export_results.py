@@ -1,6 +1,7 @@
 """reports/export_results.py: the smoke pipeline's results without checkpoints, demonstrations or MCAP logs, a small
-part of its outputs, from which reports/make_report.py makes the same report again; bad input stops it with one
-line."""
+part of its outputs, from which reports/make_report.py makes the same report again (checked on the smoke pipeline
+of tests/test_pipeline.py, which calls `check_the_report_is_made_again_from_its_export`); bad input stops it with
+one line."""
 
 import hashlib
 import json
@@ -11,10 +12,8 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pytest
-
 from tests.browser import images_loaded
-from tests.test_pipeline import ROOT, profiled_clone, run
+from tests.test_pipeline import ROOT, run
 
 OUTPUTS = ("metrics", "runs", "checkpoints", "data", "reports")
 
@@ -28,10 +27,9 @@ def report_bytes(folder: Path) -> dict[Path, bytes]:
     return {f: (folder / f).read_bytes() for f in files_under(folder, ("reports",))}
 
 
-@pytest.mark.slow
-def test_the_report_is_made_again_from_an_export_of_the_smoke_pipeline(tmp_path):
-    clone, env = profiled_clone(tmp_path, "smoke")
-    run(["dvc", "repro"], clone, env)
+def check_the_report_is_made_again_from_its_export(clone: Path, env: dict, tmp_path: Path):
+    """Export the pipeline outputs of `clone` (a finished smoke pipeline: tests/test_pipeline.py's, so that the
+    suite runs it once), check what is in the export, and make the report again inside it."""
     outputs = {f: (clone / f).stat().st_mtime_ns for f in files_under(clone, OUTPUTS)}
     out = tmp_path / "export"
     summary = run([sys.executable, "reports/export_results.py", "--out", str(out)], clone, env).stdout

@@ -109,6 +109,10 @@ def test_smoke_pipeline_with_dvc_repro_in_a_clone(tmp_path):
     assert [m.timestamp for m in laps] == [int(t * 1000) for t in ended] and ended[0] < ended[1]
     assert finetune.data.params["finetune.laps"] == "2"
 
+    from tests.test_export_results import check_the_report_is_made_again_from_its_export
+
+    check_the_report_is_made_again_from_its_export(clone, env, tmp_path)  # the results committed, the same report
+
 
 @pytest.mark.slow
 def test_the_recommended_profile_builds_paper_like_clones_and_fine_tunes_them_with_its_recipe(tmp_path):

@@ -282,10 +282,11 @@ def shift_table(t: Section, stage: str = "shift") -> list[dict]:
     the best shifted lap."""
     rows = []
     for cell in t.cells:
-        found = [m for s in t.seeds if (m := shift_milestones(t.laps(stage, cell, s))) is not None]
-        if found:
+        per_seed = {s: m for s in t.seeds if (m := shift_milestones(t.laps(stage, cell, s))) is not None}
+        if per_seed:
+            found = list(per_seed.values())
             rows.append({**{k: float(np.median([m[k] for m in found])) for k in found[0]}, "cell": cell,
-                         "seeds": len(found)})
+                         "seeds": len(found), "per_seed": per_seed})
     return rows
 
 
@@ -389,16 +390,24 @@ def _eval_table(t: Section, before: dict, after: dict, lines: list):
         lines.append(f"| {cell} | {np.median(b):.1f} | {np.median(a):.1f} | {len(before.get(cell, []))} |")
 
 
-def _shift_lines(rows: list[dict], title: str, paper: list[tuple] = ()) -> list[str]:
-    """Our shift table (medians over seeds), then the paper's rows (cell, initial, first, best) where it has them."""
+def _shift_row(title: str, who: str, initial: float, first: float, best: float, seeds="", digits: int = 1) -> str:
+    return (f"| {title} | {who} | {initial:.{digits}f} | {first:.{digits}f} | {best:.{digits}f} | "
+            f"{'yes' if recovered(initial, best) else 'no'} | {seeds} |")
+
+
+def _shift_lines(rows: list[dict], title: str, paper: list[tuple] = (), per_seed: bool = False) -> list[str]:
+    """Our shift table (medians over seeds; with `per_seed`, each seed's run below, as the paper's rows are runs),
+    then the paper's rows (cell, initial, first, best) where it has them."""
     lines = [f"| {title} | cell | initial | first after shift | best after shift | recovered | seeds |",
              "|---|---|---|---|---|---|---|"]
-    lines += ([f"| {title} | {r['cell']} | {r['initial']:.1f} | {r['first_after_shift']:.1f} | "
-               f"{r['best_after_shift']:.1f} | {'yes' if recovered(r['initial'], r['best_after_shift']) else 'no'} | "
-               f"{r['seeds']} |" for r in rows]
-              or [f"| {title} | (no shifted lap finished) | | | | | |"])
-    return lines + [f"| {title} | paper: {cell} | {a:.0f} | {b:.0f} | {c:.0f} | "
-                    f"{'yes' if recovered(a, c) else 'no'} | |" for cell, a, b, c in paper]
+    for r in rows:
+        lines.append(_shift_row(title, r["cell"], r["initial"], r["first_after_shift"], r["best_after_shift"],
+                                r["seeds"]))
+        lines += [_shift_row(title, f"{r['cell']}, seed {s}", m["initial"], m["first_after_shift"],
+                             m["best_after_shift"]) for s, m in r["per_seed"].items() if per_seed]
+    if not rows:
+        lines.append(f"| {title} | (no shifted lap finished) | | | | | |")
+    return lines + [_shift_row(title, f"paper: {cell}", a, b, c, digits=0) for cell, a, b, c in paper]
 
 
 #: The paper's real-car shift table (CT-RNN; initial = last un-shifted lap, first = first full shifted lap, best).
@@ -525,8 +534,8 @@ def markdown(p, group: str, sections: list[dict]) -> str:
     lines += ["### Distribution shift", "",
               f"Steering offset δ_s = {q.shift_rad} rad after N_s = {q.shift_after_steps} steps; with and without "
               "sun.", ""]
-    lines += (_shift_lines(lt["shift"], "steering", PAPER_LT_SHIFT["steering"])
-              + _shift_lines(lt["shift_sun"], "steering & sun", PAPER_LT_SHIFT["steering & sun"])[2:])
+    lines += (_shift_lines(lt["shift"], "steering", PAPER_LT_SHIFT["steering"], per_seed=True)
+              + _shift_lines(lt["shift_sun"], "steering & sun", PAPER_LT_SHIFT["steering & sun"], per_seed=True)[2:])
     lines += ["", "![shift laps](linetracking/shift_laps.png)", "",
               "![shift + sun laps](linetracking/shift_sun_laps.png)", ""]
     return "\n".join(lines)

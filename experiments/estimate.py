@@ -36,7 +36,9 @@ STAGES = {
     "finetune": (11.0, 167.0, lambda p: _fine_tuning_steps(p, p.finetune.laps)),
     "evaluate_finetuned": (3.7, 16.0, lambda p: len(p.env.eval_tracks) * p.env.lap_steps),
     "shift": (7.0, 98.0, lambda p: p.shift.laps * p.env.lap_steps),
-    "ppo": (22.0, 193.0, lambda p: _fine_tuning_steps(p, p.finetune.laps)),
+    # PPO evaluates after its laps only: 90 s of the 193 s measured with the evaluation after every lap, whose
+    # 30 000 mode steps counted 15 000 of the run's 25 000 step units
+    "ppo": (22.0, 90.0, lambda p: p.finetune.laps * p.env.lap_steps),
     "evaluate_ppo": (3.3, 18.0, lambda p: len(p.env.eval_tracks) * p.env.lap_steps),
     "lt_demos": (0.5, 16.0, lambda p: p.linetracking.sessions * p.linetracking.frames),
     # LineTracking since the policy steers alone (2026-12-24, the studies' medians with 2 jobs, which call the same

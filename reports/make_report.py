@@ -497,8 +497,6 @@ def markdown(p, group: str, sections: list[dict]) -> str:
         lines.append(f"| {cell} | {np.median(r):.1f} | {np.mean(r):.1f} ± {np.std(r):.1f} | {np.median(q):.1f} | "
                      f"{np.mean(q):.1f} ± {np.std(q):.1f} | {len(cr['ppo'].get(cell, []))} |")
     lines += ["", "![PPO laps](carracing/ppo_laps.png)", ""]
-    if p.env.eval_every_lap:
-        lines += ["![PPO evaluation per lap](carracing/ppo_eval_laps.png)", ""]
 
     q = p.linetracking
     lines += [
@@ -567,8 +565,6 @@ def task_figures(t: Section, out: Path, p) -> dict:
         section["shift_sun"] = shift_table(t, "shift_sun")
     if "ppo" in t.task.stages:
         figure_finetune(t, figures, "ppo", f"PPO fine-tuning ({t.title})")
-        if t.task.evaluates_every_lap(p):
-            figure_eval_per_lap(t, figures, "ppo", f"Evaluation after each PPO lap ({t.title})")
         section["ppo"] = eval_values(t, "ppo")
     if t.task.logs_mcap:
         section["mcap"] = mcap_lap_tables(t, p.seeds[0])

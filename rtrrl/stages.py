@@ -196,8 +196,9 @@ def run_finetune(params: Params, task: Task, cell: str | None, seed: int, *, sta
                  noise_seed: int | None = None) -> dict:
     """Fine-tune the pretrained (cell, seed) (or `checkpoint`) lap by lap into the run folder `out` (resumable):
     RTRRL, with the steering shift at the `SHIFTED` stages, or the PPO baseline at stage "ppo". Where the task
-    evaluates every lap (CarRacing's `env.eval_every_lap`), the un-shifted stages add the mode's evaluation
-    after each lap to its summary (`lap_evaluation`). Writes the lap summaries to `summary` too; returns
+    evaluates every lap (CarRacing's `env.eval_every_lap`), RTRRL's un-shifted stage adds the mode's evaluation
+    after each lap to its summary (`lap_evaluation`: the paper's per-lap line plot; PPO's only evaluation is the one
+    after its laps, as in the paper's PPO table). Writes the lap summaries to `summary` too; returns
     {"laps", "final_return"}. `noise_seed` (default `seed`) seeds the critic's initialisation and the action
     noise; the fine-tuning track stays `seed`'s, so two noise seeds are replicates of one recipe on one clone."""
     checkpoint = Path(checkpoint or task.outputs.checkpoint(cell, seed))
@@ -212,7 +213,7 @@ def run_finetune(params: Params, task: Task, cell: str | None, seed: int, *, sta
     log = log_path(out) if task.logs_mcap else None
     env = task.make_env(params, shift=shift, sun=stage == "shift_sun", log=log,
                         run=run_record(params, stage, spec.cell, seed, checkpoint), learner=True)
-    eval_env = task.make_env(params) if task.evaluates_every_lap(params) and not shifted else None
+    eval_env = task.make_env(params) if task.evaluates_every_lap(params) and stage == "finetune" else None
     try:
         lap_rows = run_laps(
             env, spec, model, algorithm, out, laps=laps, seed=seed if noise_seed is None else noise_seed,

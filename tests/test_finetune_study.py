@@ -301,3 +301,10 @@ def test_the_arms_table_pairs_each_recipe_with_the_baseline_draw_by_draw_and_che
     assert row["paired"] == {"median": 100.0, "higher": 4, "episodes": 4} and row["target"]
     assert not summary["lru"]["baseline"]["target"] and summary["lru"]["baseline"]["paired"] is None
     assert lines[-1].startswith("| lru | arm | 650.0 / 450.0 | 0.0 / 0.0 | 550.0 / 350.0 |") and "| met |" in lines[-1]
+
+
+def test_ppo_is_not_evaluated_after_every_lap(tmp_path, capsys):
+    """PPO is evaluated after its laps only, as in the paper's PPO table: the study refuses to do otherwise."""
+    with pytest.raises(SystemExit) as exit_:
+        finetune_study.parse_args(["--algo", "ppo", "--eval-every-lap", "--out", str(tmp_path / "study")])
+    assert exit_.value.code == 2 and "--eval-every-lap: PPO is evaluated after its laps only" in capsys.readouterr().err

@@ -48,7 +48,7 @@ def test_smoke_pipeline_with_dvc_repro_in_a_clone(tmp_path):
 
     report = (clone / "reports/report.md").read_text()
     for figure in ["pretrain_val_loss", "eval_boxplot", "finetune_laps", "finetune_eval_laps", "finetune_diagnostics",
-                   "finetune_trajectories", "eval_trajectories", "shift_laps", "ppo_laps", "ppo_eval_laps",
+                   "finetune_trajectories", "eval_trajectories", "shift_laps", "ppo_laps",
                    "autoencoder", "actions"]:
         assert (clone / f"reports/carracing/{figure}.png").stat().st_size > 1000, figure
         assert f"carracing/{figure}.png" in report

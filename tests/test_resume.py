@@ -104,8 +104,8 @@ def test_a_run_killed_mid_lap_and_rerun_is_bit_identical_to_one_never_killed(set
         assert untimed(out) == untimed(straight), (task_name, algo)
         assert weights_digest(out / "actor.eqx") == weights_digest(straight / "actor.eqx"), (task_name, algo)
         assert weights_digest(out / "actor.eqx") != weights_digest(checkpoint)  # it learned
-        if task_name == "carracing":
-            assert all(len(lap["eval_returns"]) == 1 for lap in untimed(out))
+        if task_name == "carracing":  # RTRRL's mode is evaluated after every lap; PPO's after its laps only
+            assert [len(lap.get("eval_returns", [])) for lap in untimed(out)] == [algo == "rtrrl"] * LAPS
         if task_name == "linetracking":  # the rerun logs to a file of its own
             assert (out / f"log.from-lap-{finished[task_name, algo]:03d}.mcap").exists()
 

@@ -394,6 +394,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     args = parser.parse_args(argv)
     if args.shift and args.algo != "rtrrl":
         parser.error("--shift runs RTRRL (the paper's shift experiment); leave out --algo")
+    if args.eval_every_lap and args.algo != "rtrrl":
+        parser.error("--eval-every-lap: PPO is evaluated after its laps only (the paper's PPO table); leave it out")
     args.params = study_params(parser, args, eval_every_lap=args.eval_every_lap)
     exit_unless_clones(parser, args.checkpoints, args.cells, args.seeds)
     return args

@@ -75,11 +75,17 @@ def kind_of(dvc_stage: str) -> str:
     return f"{name}@{item.rsplit('-', 1)[1]}" if name == "lt_shift" else name
 
 
+def matrix_items(p: Params, stage: str) -> list[tuple[str, int]]:
+    """The (cell, seed) items of `stage`'s dvc.yaml matrix (a `STAGE_CELLS` key) under `p`."""
+    cells = functools.reduce(getattr, STAGE_CELLS[stage].split("."), p)
+    return [(cell, seed) for cell in cells for seed in p.seeds]
+
+
 def pipeline_stages(p: Params) -> Counter:
     """How many times each `STAGES` key runs in the whole pipeline of `p` (dvc.yaml's matrices)."""
     counts = Counter({"check_params": 1, "demos": 1, "lt_demos": 1, "report": 1})
-    for stage, key in STAGE_CELLS.items():
-        counts[stage] += len(functools.reduce(getattr, key.split("."), p)) * len(p.seeds)
+    for stage in STAGE_CELLS:
+        counts[stage] += len(matrix_items(p, stage))
     return counts
 
 
@@ -119,12 +125,8 @@ def member_of(dvc_stage: str) -> str | None:
 
 def pipeline_members(p: Params) -> set[str]:
     """Every member of the whole pipeline of `p`."""
-    members = set()
-    for key in set(STAGE_CELLS.values()):
-        prefix = "lt-" if key.startswith("linetracking.") else ""
-        members |= {f"{prefix}{cell}-{seed}" for cell in functools.reduce(getattr, key.split("."), p)
-                    for seed in p.seeds}
-    return members
+    return {member_of(f"{stage.split('@')[0]}@{cell}-{seed}") for stage in STAGE_CELLS
+            for cell, seed in matrix_items(p, stage)}
 
 
 def duration(s: float) -> str:

@@ -155,7 +155,8 @@ Layout = Literal["bean", "oval", "squircle"]
 
 @dataclass(frozen=True)
 class LineTrackingParams:
-    """The LineTracking experiment; model, pretraining and RTRRL settings are shared with CarRacing."""
+    """The LineTracking experiment; model, pretraining and RTRRL settings are shared with CarRacing, but for the
+    optimiser (`adam`, in finetune.adam's place)."""
 
     cells: list[str] = field(default_factory=lambda: ["ctrnn", "lru", "lrcssm"])  # cloned and evaluated
     # fine-tuned (the paper fine-tunes no LRU here: its LRU clones failed), and given the two shifts (the paper's

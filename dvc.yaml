@@ -84,9 +84,10 @@ stages:
       cell: ${cells}
       seed: ${seeds}
     cmd: python experiments/stage.py shift --cell ${item.cell} --seed ${item.seed}
-    deps:
+    deps:  # it goes on from the fine-tuning run where that run ends before the shift
       - params.ok
       - checkpoints/pretrain/${item.cell}_${item.seed}.eqx
+      - runs/finetune/${item.cell}_${item.seed}
       - experiments/finetune.py
     params: [env, finetune, shift]
     outs:

@@ -74,7 +74,9 @@ def run_stage(stage: str, task: Task, cell: str | None, seed: int | None, model:
     else:  # finetune, shift, shift_sun, ppo
         folder = out.run(stage, cell, seed)
         with child_run(f"{task.run_prefix}{stage}", group, name, flat, tags) as run:
-            result = run_finetune(p, task, cell, seed, stage=stage, summary=out.metrics(stage, cell, seed))
+            continues = out.run("finetune", cell, seed) if stage == "shift" and task.shift_continues else None
+            result = run_finetune(p, task, cell, seed, stage=stage, summary=out.metrics(stage, cell, seed),
+                                  continues=continues)
             log_rows(run, result["laps"], None, "lap", skip=("time",), timestamp="time")
             run.log_artifact(folder / "laps.jsonl")
             for log in sorted(folder.glob("log*.mcap")):

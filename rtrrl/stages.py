@@ -17,7 +17,7 @@ import jax
 import numpy as np
 from tqdm import tqdm
 
-from rtrrl.checkpoint import load_model, save_model
+from rtrrl.checkpoint import load_model, save_model, weights_digest
 from rtrrl.config import ModelConfig, Params, params_to_dict
 from rtrrl.envs.wrappers import SteeringShift
 from rtrrl.model import ModelSpec
@@ -190,23 +190,62 @@ def lap_evaluation(params: Params, task: Task, spec: ModelSpec, model, seed: int
     return evaluate_actor
 
 
+def recipe(params: Params, task: Task, checkpoint: Path, noise_seed: int) -> dict:
+    """What fine-tuning's laps before a steering shift depend on: the checkpoint's weights, the noise seed, the
+    task and every params section but the shift's settings (RUN/recipe.json, compared by `continue_unshifted`)."""
+    sections = params_to_dict(params)
+    for key in ("shift_laps", "shift_delta", "shift_after"):
+        section, name = task.keys[key].split(".")
+        sections[section] = {k: v for k, v in sections[section].items() if k != name}
+    return {"checkpoint": weights_digest(checkpoint), "noise_seed": noise_seed, "task": task.name, "params": sections}
+
+
+def continue_unshifted(unshifted: Path, out: Path, *, shift_after: int, laps: int, summed_info=()) -> int:
+    """Start the shifted run folder `out` at the last lap of `unshifted`, an un-shifted fine-tuning with the same
+    recipe (RUN/recipe.json), where all of that run's steps come before the shift (at total step `shift_after`)
+    and `out` has no lap yet: those laps are the shifted run's first ones, bit for bit (tests/test_resume.py), so
+    they are copied, not driven again. Their per-lap evaluations (`eval_*`) are left out, and what only the
+    shifted environment reports (`summed_info`: the shift's flag) is 0 in them, as the shifted run's own laps
+    before the shift would say. Returns the laps copied (0: nothing done)."""
+    target, source = LapCheckpoints(out), LapCheckpoints(unshifted)
+    same = [(folder / "recipe.json").read_text() if (folder / "recipe.json").exists() else None
+            for folder in (unshifted, out)]
+    if target.state_file.exists() or not source.state_file.exists() or None in same or same[0] != same[1]:
+        return 0
+    summaries, traces, buffers, env_steps = source.load()
+    if env_steps > shift_after or len(summaries) > laps:
+        return 0
+    kept = [{**{k: 0.0 for k in summed_info}, **{k: v for k, v in row.items() if not k.startswith("eval_")}}
+            for row in summaries]
+    target.save(kept, traces, buffers, env_steps, source.env_state)
+    return len(kept)
+
+
 def run_finetune(params: Params, task: Task, cell: str | None, seed: int, *, stage: str = "finetune",
                  checkpoint: Path | None = None, out: Path | None = None, summary: Path | None = None,
                  on_lap: Callable[[dict], None] | None = None, progress: bool = True,
-                 noise_seed: int | None = None) -> dict:
+                 noise_seed: int | None = None, continues: Path | None = None) -> dict:
     """Fine-tune the pretrained (cell, seed) (or `checkpoint`) lap by lap into the run folder `out` (resumable):
     RTRRL, with the steering shift at the `SHIFTED` stages, or the PPO baseline at stage "ppo". Where the task
     evaluates every lap (CarRacing's `env.eval_every_lap`), RTRRL's un-shifted stage adds the mode's evaluation
     after each lap to its summary (`lap_evaluation`: the paper's per-lap line plot; PPO's only evaluation is the one
     after its laps, as in the paper's PPO table). Writes the lap summaries to `summary` too; returns
     {"laps", "final_return"}. `noise_seed` (default `seed`) seeds the critic's initialisation and the action
-    noise; the fine-tuning track stays `seed`'s, so two noise seeds are replicates of one recipe on one clone."""
+    noise; the fine-tuning track stays `seed`'s, so two noise seeds are replicates of one recipe on one clone.
+    A shifted stage given the folder of the un-shifted run it `continues` starts where that run ended if it ended
+    before the shift (`continue_unshifted`)."""
     checkpoint = Path(checkpoint or task.outputs.checkpoint(cell, seed))
     out = Path(out or task.outputs.run(stage, cell, seed))
     spec, model, _ = load_model(checkpoint, expect=None if cell is None else {"cell": cell})
     shifted = stage in SHIFTED
     laps = task.setting(params, "shift_laps" if shifted else "laps")
     shift = (task.setting(params, "shift_delta"), task.setting(params, "shift_after")) if shifted else None
+    noise_seed = seed if noise_seed is None else noise_seed
+    write_json(out / "recipe.json", recipe(params, task, checkpoint, noise_seed))
+    if shifted and continues is not None:
+        copied = continue_unshifted(Path(continues), out, shift_after=shift[1], laps=laps, summed_info=task.summed_info)
+        if copied and progress:
+            print(f"{stage}: its first {copied} laps are those of {continues} (before the shift)")
     finetune = dataclasses.replace(params.finetune, adam=task.setting(params, "adam"))
     algorithm = PPOLaps(PPOConfig.of(finetune, params.ppo)) if stage == "ppo" else \
         RTRRL(finetune.agent_config(), tune_encoder=finetune.encoder == "tuned")
@@ -216,7 +255,7 @@ def run_finetune(params: Params, task: Task, cell: str | None, seed: int, *, sta
     eval_env = task.make_env(params) if task.evaluates_every_lap(params) and stage == "finetune" else None
     try:
         lap_rows = run_laps(
-            env, spec, model, algorithm, out, laps=laps, seed=seed if noise_seed is None else noise_seed,
+            env, spec, model, algorithm, out, laps=laps, seed=noise_seed,
             lap_track=task.finetune_track(params, seed),
             summed_info=task.summed_info, record=task.record, summarise_trace=task.summarise_trace,
             step_counter=lambda e: find_wrapper(e, SteeringShift), on_lap=on_lap, progress=progress,

@@ -78,6 +78,7 @@ class Task:
     labels: Labels
     run_prefix: str  # of the MLflow stage names
     logs_mcap: bool  # whether its runs write MCAP logs
+    shift_continues: bool  # its shift stage starts from its fine-tuning stage's run (a dvc.yaml dependency)
 
     @property
     def action_scale(self) -> tuple[float, ...]:
@@ -164,6 +165,7 @@ CARRACING = Task(
     labels=Labels("CarRacing", "tracks", "evaluation return (modified)", "off road", ""),
     run_prefix="",
     logs_mcap=False,
+    shift_continues=True,  # fine-tuning's 10 laps end at the shift (10 000 steps): the shift drives 10 laps, not 20
 )
 
 
@@ -232,6 +234,7 @@ LINETRACKING = Task(
     labels=Labels("LineTracking", "laps", "cumulative reward per lap", "off the line", " rad"),
     run_prefix="linetracking_",
     logs_mcap=True,
+    shift_continues=False,  # the shift comes in the third of fine-tuning's 10 laps
 )
 
 TASKS = {task.name: task for task in (CARRACING, LINETRACKING)}

@@ -147,3 +147,30 @@ def test_boundary_actions_sit_margin_inside_the_box():
     policy = TanhGaussian.for_box((-1.0, 0.0), (1.0, 1.0))
     u = actions_to_u(policy, np.array([[1.0, 0.0], [0.0, 0.5]]), margin=0.05)
     np.testing.assert_allclose(u, [[np.arctanh(0.95), 0.0], [0.0, np.arctanh(0.5)]], atol=1e-6)
+
+
+def test_one_recording_pass_per_epoch_serves_its_validation_and_the_next_epochs_training(monkeypatch):
+    from rtrrl.train import bc
+
+    passes, real = [], bc.recording_states
+    monkeypatch.setattr(bc, "recording_states", lambda *args: passes.append(len(args[2])) or real(*args))
+    actor = build_network("lru", 3, 8, 2, jax.random.PRNGKey(0))
+    config = BCConfig(epochs=3, lr=1e-2, seq_len=16, batch_size=2, val_fraction=0.25)
+    train_bc(BCModel(actor), POLICY, noisy_demos(), config, key=jax.random.PRNGKey(1))
+    assert passes == [16] * 4  # before the first epoch, then after each: 12 training and 4 validation windows
+
+
+def test_recording_states_come_in_the_order_of_the_starts_and_match_the_encoder_on_whole_recordings():
+    from rtrrl.autoencoder import ConvEncoder
+
+    rng = np.random.default_rng(0)
+    episodes = [(rng.integers(0, 255, (n, 16, 16, 3), dtype=np.uint8), None) for n in (70, 150)]
+    actor = build_network("lru", 8, 8, 2, jax.random.PRNGKey(0))
+    model = BCModel(actor, ConvEncoder((16, 16, 3), 8, key=jax.random.PRNGKey(2)))
+    starts = np.array([[1, 100], [0, 5], [1, 3], [0, 69], [1, 149]])
+    states = recording_states(model, episodes, starts)
+    for row, (e, t) in enumerate(starts):
+        xs = jax.vmap(model.encode)(jnp.asarray(episodes[e][0][:t]))  # one call on the frames before t
+        expected = jax.lax.scan(lambda s, x: (model.actor.step(s, x)[0], None), actor.cell.init_state(), xs)[0]
+        jax.tree.map(lambda a, b, row=row: np.testing.assert_allclose(a[row], b, rtol=1e-5, atol=1e-6),
+                     states, expected)

@@ -145,3 +145,34 @@ def test_a_damaged_lap_checkpoint_is_one_error_naming_the_run_folder(tmp_path, s
     state.write_bytes(state.read_bytes()[:100])
     with pytest.raises(CheckpointError, match="lap checkpoint cannot be read"):
         run()
+
+
+def test_the_shift_stage_goes_on_from_the_fine_tuning_run_as_if_it_drove_those_laps_itself(setups, tmp_path):
+    """CarRacing's shift (after fine-tuning's laps) copies fine-tuning's laps, evaluated after every lap, and drives
+    only the shifted ones: the same laps and weights as the shift stage driving all of them; a recipe that differs
+    (another actor rate) is driven from the start."""
+    params, checkpoint = setups["carracing", "rtrrl"]
+    settings = yaml.safe_load(params.read_text())
+    settings["shift"] = {"delta": 0.2, "after_steps": LAPS * settings["env"]["lap_steps"], "laps": LAPS + 2}
+    p, task = load_params_text(tmp_path, settings), TASKS["carracing"]
+    run = functools.partial(run_finetune, p, task, None, 0, checkpoint=checkpoint, progress=False)
+    run(stage="finetune", out=tmp_path / "finetune")
+    driven = []
+    run(stage="shift", out=tmp_path / "continued", continues=tmp_path / "finetune", on_lap=driven.append)
+    run(stage="shift", out=tmp_path / "straight")
+    assert [lap["lap"] for lap in driven] == [LAPS, LAPS + 1]  # only the shifted laps were driven
+    assert untimed(tmp_path / "continued") == untimed(tmp_path / "straight")
+    assert [lap["steering_shifted"] > 0 for lap in untimed(tmp_path / "straight")] == [False] * LAPS + [True] * 2
+    assert weights_digest(tmp_path / "continued/actor.eqx") == weights_digest(tmp_path / "straight/actor.eqx")
+
+    other = dataclasses.replace(p, finetune=dataclasses.replace(p.finetune, actor_lr=2 * p.finetune.actor_lr))
+    driven.clear()
+    run_finetune(other, task, None, 0, stage="shift", checkpoint=checkpoint, progress=False,
+                 out=tmp_path / "other", continues=tmp_path / "finetune", on_lap=driven.append)
+    assert len(driven) == LAPS + 2
+
+
+def load_params_text(folder: Path, settings: dict) -> Params:
+    path = folder / "params.yaml"
+    path.write_text(yaml.safe_dump(settings))
+    return load_params(path)

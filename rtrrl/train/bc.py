@@ -7,7 +7,10 @@ by time: the last `val_fraction` of the recorded frames.
 
 Where a window starts (`carry_state`): from a fresh state, or (True) from the state the actor reaches
 when it runs through its recording from the start up to the window, recomputed with the current weights
-before every epoch and held constant (truncated BPTT with stored states). In closed loop the policy runs
+before every epoch and held constant (truncated BPTT with stored states). One pass through the recording,
+with the weights after an epoch, serves both that epoch's validation and the next epoch's training windows;
+it encodes `ENCODE_CHUNK` frames per call (together 1.55× faster cloning than two passes encoding whole
+recordings: docs/benchmarks.md). In closed loop the policy runs
 1000 steps from one reset; windows that always start from zero never show it the states it reaches after
 more than `seq_len` steps (the LRU keeps memory for ≈ 1/(1 − |λ|) ≤ 100 steps).
 
@@ -119,24 +122,49 @@ def windows(episodes: Sequence[tuple[np.ndarray, np.ndarray]], seq_len: int, val
     return train, (val if len(val[0]) else None)
 
 
+#: Frames per call of the encoder in the passes without a gradient. On one CPU core XLA's convolutions run ≈ 2.3×
+#: faster per frame on 64 frames (the training step's 2 windows × 32) than on a 1000-frame recording at once.
+ENCODE_CHUNK = 64
+
+
+@eqx.filter_jit
+def _encode(model: BCModel, obs: jax.Array) -> jax.Array:
+    return jax.vmap(model.encode)(obs)
+
+
+def encode_frames(model: BCModel, obs) -> jax.Array:
+    """(T, ...) observations → (T, D) network inputs, `ENCODE_CHUNK` frames per call (the last chunk padded, so
+    that one program serves every length)."""
+    obs = jnp.asarray(obs)
+    pad = -len(obs) % ENCODE_CHUNK
+    padded = jnp.concatenate([obs, jnp.zeros((pad, *obs.shape[1:]), obs.dtype)]) if pad else obs
+    chunks = [_encode(model, padded[i : i + ENCODE_CHUNK]) for i in range(0, len(padded), ENCODE_CHUNK)]
+    return jnp.concatenate(chunks)[: len(obs)]
+
+
+@eqx.filter_jit
+def _states_before(actor, xs: jax.Array):
+    """The actor's state before each of the inputs xs (T, D), from a fresh state: (T, ...) leaves."""
+
+    def body(state, x):
+        new, _ = actor.step(state, x)
+        return new, state
+
+    return jax.lax.scan(body, actor.cell.init_state(), xs)[1]
+
+
 def recording_states(model: BCModel, episodes: Sequence[tuple[np.ndarray, np.ndarray]], starts: np.ndarray):
     """The actor's state just before frame t of episode e, for each (e, t) in `starts`, running each recording
-    from a fresh state (no gradient). A PyTree with a leading axis of len(starts)."""
-
-    @eqx.filter_jit
-    def states_before(m, obs):
-        def body(state, x):
-            new, _ = m.actor.step(state, x)
-            return new, state
-
-        return jax.lax.scan(body, m.actor.cell.init_state(), jax.vmap(m.encode)(obs))[1]
-
-    picked = []
-    for e in np.unique(starts[:, 0]):  # `windows` lists the starts grouped by episode, in order
-        frames = jnp.asarray(starts[starts[:, 0] == e, 1])
-        picked.append(jax.tree.map(lambda a, frames=frames: a[frames],
-                                   states_before(model, jnp.asarray(episodes[e][0]))))
-    return jax.tree.map(lambda *leaves: jnp.concatenate(leaves), *picked)
+    from a fresh state (no gradient). A PyTree with a leading axis of len(starts), in the order of `starts`."""
+    picked, order = [], []
+    for e in np.unique(starts[:, 0]):
+        rows = np.flatnonzero(starts[:, 0] == e)
+        frames = jnp.asarray(starts[rows, 1])
+        states = _states_before(model.actor, encode_frames(model, episodes[e][0]))
+        picked.append(jax.tree.map(lambda a, frames=frames: a[frames], states))
+        order.append(rows)
+    back = jnp.asarray(np.argsort(np.concatenate(order)))  # grouped by episode → the order of `starts`
+    return jax.tree.map(lambda *leaves: jnp.concatenate(leaves)[back], *picked)
 
 
 def shifted(obs: jax.Array, shift: int, key: jax.Array) -> jax.Array:
@@ -197,7 +225,13 @@ def train_bc(
         losses, parts = jax.vmap(one_window)(obs, targets, state0)
         return jnp.mean(losses), jax.tree.map(jnp.mean, parts)
 
-    def start_states(m, starts):
+    split = lambda states, part: jax.tree.map(lambda a: a[part], states)
+
+    starts = starts_tr if val is None else np.concatenate([starts_tr, val[2]])
+    n_train = len(starts_tr)
+
+    def start_states(m):
+        """The start states of the training windows, then of the validation ones, under the weights of `m`."""
         if config.carry_state:
             return recording_states(m, episodes, starts)
         return jax.tree.map(lambda a: jnp.broadcast_to(a, (len(starts), *a.shape)), m.actor.cell.init_state())
@@ -218,10 +252,11 @@ def train_bc(
     scored = {config.epochs - 1} | set(range(config.select_from - 1, config.epochs, config.select_every))
     if not config.keep_best or len(scored) == 1:
         scored = set()  # nothing to choose from: the last epoch, unscored
+    states = start_states(model)
     for epoch in range(config.epochs):
         key, k, k_shift = jax.random.split(key, 3)
         order = np.asarray(jax.random.permutation(k, len(obs_tr)))
-        states_tr = start_states(model, starts_tr)
+        states_tr = split(states, slice(0, n_train))
         train_losses = []
         for start in range(0, len(order), config.batch_size):
             idx = order[start : start + config.batch_size]
@@ -231,8 +266,11 @@ def train_bc(
                                                    jax.random.fold_in(k_shift, start))
             train_losses.append(float(loss))
         row = {"epoch": epoch, "train_loss": float(np.mean(train_losses)), "time": time.time()}
+        if val is not None or epoch + 1 < config.epochs:
+            states = start_states(model)  # the trained weights': this validation's and the next epoch's
         if val is not None:
-            loss, (nll, rec) = evaluate(model, jnp.asarray(val[0]), jnp.asarray(val[1]), start_states(model, val[2]))
+            loss, (nll, rec) = evaluate(model, jnp.asarray(val[0]), jnp.asarray(val[1]),
+                                        split(states, slice(n_train, None)))
             row |= {"val_loss": float(loss), "val_nll": float(nll), "val_rec": float(rec)}
         if not np.isfinite(row["train_loss"]):
             raise FloatingPointError(f"behaviour cloning diverged at epoch {epoch} (train loss {row['train_loss']})")

@@ -27,6 +27,14 @@ def _fine_tuning_steps(p: Params, laps: int) -> float:
     return laps * p.env.lap_steps * (1.0 + 0.5 * evaluations)
 
 
+def shift_laps_driven(p: Params) -> int:
+    """CarRacing's shift stage drives its laps after fine-tuning's, whose laps it copies where they end before the
+    shift (`rtrrl.stages.continue_unshifted`)."""
+    f, s = p.finetune.laps, p.shift
+    copied = f if f <= s.laps and f * p.env.lap_steps <= s.after_steps else 0
+    return s.laps - copied
+
+
 _PAPER = Params()
 #: stage → (fixed seconds, seconds on the paper profile, the size of its work in params).
 STAGES = {
@@ -35,7 +43,8 @@ STAGES = {
     "evaluate_pretrained": (3.8, 19.0, lambda p: len(p.env.eval_tracks) * p.env.lap_steps),
     "finetune": (11.0, 167.0, lambda p: _fine_tuning_steps(p, p.finetune.laps)),
     "evaluate_finetuned": (3.7, 16.0, lambda p: len(p.env.eval_tracks) * p.env.lap_steps),
-    "shift": (7.0, 98.0, lambda p: p.shift.laps * p.env.lap_steps),
+    # 98 s measured for 20 laps driven; fine-tuning's laps before the shift are copied now (`shift_laps_driven`)
+    "shift": (7.0, 52.5, lambda p: shift_laps_driven(p) * p.env.lap_steps),
     # PPO evaluates after its laps only: 90 s of the 193 s measured with the evaluation after every lap, whose
     # 30 000 mode steps counted 15 000 of the run's 25 000 step units
     "ppo": (22.0, 90.0, lambda p: p.finetune.laps * p.env.lap_steps),

@@ -93,16 +93,28 @@ def queue_status() -> dict[str, str]:
     return status
 
 
-def wait_for(names: list[str], poll_s: float) -> list[str]:
-    """Block until every experiment in `names` has ended; the ones that failed."""
+def start_workers(jobs: int):
+    """`dvc queue start --jobs N`: the workers missing, if any. DVC's worker shuts itself down when its monitor,
+    every 60 s, finds no task for it; on a loaded machine that happened with members still queued (2026-12-24:
+    both workers of the paper profile's run gone for 3 min while the rest were queued), so this is called again
+    after each queued member and whenever a member waits with a core free."""
+    dvc("queue", "start", "--jobs", str(jobs))
+
+
+def wait_for(names: list[str], poll_s: float, jobs: int) -> list[str]:
+    """Block until every experiment in `names` has ended (starting the workers again when a member waits with
+    fewer than `jobs` running); the ones that failed."""
     from tqdm import tqdm
 
     with tqdm(total=len(names), desc="matrix members", unit="member") as bar:
         while True:
             status = queue_status()
+            running = sum(status.get(n) == "Running" for n in names)
+            if running < jobs and any(status.get(n) == "Queued" for n in names):
+                start_workers(jobs)
             ended = [n for n in names if status.get(n) in ("Success", "Failed")]
             bar.n = len(ended)
-            bar.set_postfix(running=sum(status.get(n) == "Running" for n in names))
+            bar.set_postfix(running=running)
             bar.refresh()
             if len(ended) == len(names):
                 return [n for n in names if status[n] == "Failed"]
@@ -205,11 +217,11 @@ def main(argv=None):
             remove_experiments([name])
             dvc("exp", "run", "--queue", "--name", name, *stages)
         names.append(name)
-        if len(names) == args.jobs:  # the workers start on the first members while the rest are queued (a
-            dvc("queue", "start", "--jobs", str(args.jobs))  # queueing takes ≈ 20 s; an idle worker waits 60 s)
+        if len(names) >= args.jobs:  # the workers start on the first members while the rest are queued (a
+            start_workers(args.jobs)  # member's queueing takes ≈ 20 s)
     if names:
-        dvc("queue", "start", "--jobs", str(args.jobs))  # the workers missing, if any (fewer members than jobs)
-        failed = wait_for(names, args.poll)
+        start_workers(args.jobs)  # fewer members than jobs
+        failed = wait_for(names, args.poll, args.jobs)
         if failed:
             sys.exit(f"error: {len(failed)} member(s) failed: {', '.join(failed)}; see `dvc queue logs NAME`")
     dvc("repro", capture=False)  # restores every member from the run cache, then the report

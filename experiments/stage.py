@@ -27,7 +27,7 @@ from pathlib import Path
 from experiments.common import add_cores_flag, pin_unless_all_cores, run_command
 from rtrrl.config import ConfigError, flatten, load_params, params_to_dict
 from rtrrl.runtime import enable_compilation_cache
-from rtrrl.stages import EVALUATED, run_demos, run_evaluate, run_finetune, run_pretrain
+from rtrrl.stages import EVALUATED, run_demos, run_evaluate, run_lap_stage, run_pretrain
 from rtrrl.tasks import DEFAULT_TASK, TASKS, Task
 from rtrrl.tracking import child_run
 
@@ -75,8 +75,10 @@ def run_stage(stage: str, task: Task, cell: str | None, seed: int | None, model:
         folder = out.run(stage, cell, seed)
         with child_run(f"{task.run_prefix}{stage}", group, name, flat, tags) as run:
             continues = out.run("finetune", cell, seed) if stage == "shift" and task.shift_continues else None
-            result = run_finetune(p, task, cell, seed, stage=stage, summary=out.metrics(stage, cell, seed),
-                                  continues=continues)
+            result = run_lap_stage(p, task, cell, seed, stage, summary=out.metrics(stage, cell, seed),
+                                   continues=continues)
+            if "diverged" in result:
+                run.set_tags({"diverged": result["diverged"]})
             log_rows(run, result["laps"], None, "lap", skip=("time",), timestamp="time")
             run.log_artifact(folder / "laps.jsonl")
             for log in sorted(folder.glob("log*.mcap")):

@@ -382,12 +382,19 @@ def _pretraining_and_evaluation(section: dict, lines: list):
     _eval_table(t, section["before"], section["after"], lines)
 
 
+def diverged_seeds(t: Section, stage: str, cell: str) -> str:
+    """The seeds whose `stage` run diverged, each with the laps it finished ("1 (0 laps), 2 (1 lap)"), or "—"."""
+    found = [(s, len(m["laps"])) for s in t.seeds if (m := t.metrics(stage, cell, s)) and "diverged" in m]
+    return ", ".join(f"{s} ({n} lap{'s' * (n != 1)})" for s, n in found) or "—"
+
+
 def _eval_table(t: Section, before: dict, after: dict, lines: list):
-    lines += [f"| cell | median return, pretrained | median return, fine-tuned | {t.task.labels.episodes} × seeds |",
-              "|---|---|---|---|"]
+    lines += [f"| cell | median return, pretrained | median return, fine-tuned | {t.task.labels.episodes} × seeds | "
+              "seeds whose fine-tuning diverged (evaluated after their last good lap) |", "|---|---|---|---|---|"]
     for cell in t.cells:
         b, a = before.get(cell) or [np.nan], after.get(cell) or [np.nan]
-        lines.append(f"| {cell} | {np.median(b):.1f} | {np.median(a):.1f} | {len(before.get(cell, []))} |")
+        lines.append(f"| {cell} | {np.median(b):.1f} | {np.median(a):.1f} | {len(before.get(cell, []))} | "
+                     f"{diverged_seeds(t, 'finetune', cell)} |")
 
 
 def _shift_row(title: str, who: str, initial: float, first: float, best: float, seeds="", digits: int = 1) -> str:
@@ -490,12 +497,13 @@ def markdown(p, group: str, sections: list[dict]) -> str:
               f"Recurrent PPO on the same checkpoints, laps and evaluation tracks (clip {p.ppo.clip}, {p.ppo.epochs} "
               f"epochs per lap, truncated BPTT over {p.ppo.chunk} steps; γ, λ, learning rates and penalty as RTRRL's). "
               "Evaluation return over tracks × seeds:", "",
-              "| cell | RTRRL median | RTRRL mean ± std | PPO median | PPO mean ± std | tracks × seeds |",
-              "|---|---|---|---|---|---|"]
+              "| cell | RTRRL median | RTRRL mean ± std | PPO median | PPO mean ± std | tracks × seeds | "
+              "seeds whose PPO diverged |", "|---|---|---|---|---|---|---|"]
     for cell in p.cells:
         r, q = cr["after"].get(cell) or [np.nan], cr["ppo"].get(cell) or [np.nan]
         lines.append(f"| {cell} | {np.median(r):.1f} | {np.mean(r):.1f} ± {np.std(r):.1f} | {np.median(q):.1f} | "
-                     f"{np.mean(q):.1f} ± {np.std(q):.1f} | {len(cr['ppo'].get(cell, []))} |")
+                     f"{np.mean(q):.1f} ± {np.std(q):.1f} | {len(cr['ppo'].get(cell, []))} | "
+                     f"{diverged_seeds(cr['outputs'], 'ppo', cell)} |")
     lines += ["", "![PPO laps](carracing/ppo_laps.png)", ""]
 
     q = p.linetracking

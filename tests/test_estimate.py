@@ -39,6 +39,6 @@ def test_members_are_one_tasks_stages_of_a_cell_and_seed():
     _, matrix = members(dvc_stages())
     assert set(matrix) == pipeline_members(p) and len(matrix) == 30
     assert all(member_of(stage) == key for key, stages in matrix.items() for stage in stages)
-    # a CarRacing member costs most (PPO and 20 laps of shift), then LineTracking's shifted, fine-tuned, cloned only
+    # a CarRacing member costs most (PPO and the shift), then LineTracking's shifted, fine-tuned, cloned only
     costs = [seconds(p, matrix[key]) for key in ("ctrnn-0", "lt-ctrnn-0", "lt-lrcssm-0", "lt-lru-0")]
     assert costs == sorted(costs, reverse=True) and len(set(costs)) == 4

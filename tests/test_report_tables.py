@@ -1,7 +1,10 @@
-"""The report's shift table: medians over seeds, each seed's run below them where asked (the paper's LineTracking
-rows are single runs), then the paper's rows."""
+"""The report's tables: the shift table's medians over seeds, each seed's run below them where asked (the paper's
+LineTracking rows are single runs), then the paper's rows; the seeds whose fine-tuning diverged."""
 
-from reports.make_report import PAPER_LT_SHIFT, _shift_lines
+import json
+
+from reports.make_report import PAPER_LT_SHIFT, Section, _eval_table, _shift_lines
+from rtrrl.tasks import TASKS
 
 
 def test_the_linetracking_shift_table_has_a_row_per_seed_under_the_median_and_the_papers_rows():
@@ -19,3 +22,20 @@ def test_the_linetracking_shift_table_has_a_row_per_seed_under_the_median_and_th
     ]
     assert _shift_lines(rows, "steering")[2:] == lines[2:3]  # without per_seed: the medians alone
     assert _shift_lines([], "steering")[2] == "| steering | (no shifted lap finished) | | | | | |"
+
+
+def test_the_evaluation_table_names_the_seeds_whose_fine_tuning_diverged(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    task = TASKS["carracing"]
+    runs = {("lru", 1): {"laps": [], "diverged": "lap 0 diverged"}, ("lru", 2): {"laps": [{}], "diverged": "lap 1"},
+            ("lru", 0): {"laps": [{}] * 10}}
+    for (cell, seed), summary in runs.items():
+        path = task.outputs.metrics("finetune", cell, seed)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(summary))
+    lines = []
+    _eval_table(Section(task, ["lru"], [0, 1, 2]), {"lru": [1.0, 3.0]}, {"lru": [2.0]}, lines)
+    assert lines[2:] == ["| lru | 2.0 | 2.0 | 2 | 1 (0 laps), 2 (1 lap) |"]
+    lines = []
+    _eval_table(Section(task, ["lru"], [0]), {"lru": [1.0]}, {"lru": [2.0]}, lines)
+    assert lines[2:] == ["| lru | 1.0 | 2.0 | 1 | — |"]

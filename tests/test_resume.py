@@ -6,6 +6,7 @@ import dataclasses
 import functools
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -19,8 +20,9 @@ import yaml
 from rtrrl.checkpoint import save_model, weights_digest
 from rtrrl.config import Params, load_params, params_to_dict
 from rtrrl.model import ModelSpec
-from rtrrl.stages import run_finetune
+from rtrrl.stages import run_finetune, run_lap_stage
 from rtrrl.tasks import TASKS
+from rtrrl.train.lap_run import RunDiverged
 
 ROOT = Path(__file__).resolve().parents[1]
 LAPS = 3
@@ -176,3 +178,24 @@ def load_params_text(folder: Path, settings: dict) -> Params:
     path = folder / "params.yaml"
     path.write_text(yaml.safe_dump(settings))
     return load_params(path)
+
+
+def test_a_fine_tuning_stage_that_diverges_records_its_good_laps_and_keeps_the_last_good_actor(setups, tmp_path,
+                                                                                               monkeypatch):
+    """A recipe whose run diverges is a result of the pipeline, not its failure: the stage's summary says so, with
+    the laps before, and OUT/actor.eqx is the actor after the last good lap (here lap 0 diverges: the clone's)."""
+    params, checkpoint = setups["carracing", "rtrrl"]
+    settings = yaml.safe_load(params.read_text())
+    settings["finetune"] = {**settings["finetune"], "critic_lr": 1e4, "actor_lr": 1.0}
+    p, task = load_params_text(tmp_path, settings), TASKS["carracing"]
+    monkeypatch.chdir(tmp_path)
+    target = task.outputs.checkpoint("lru", 0)
+    target.parent.mkdir(parents=True)
+    shutil.copy(checkpoint, target)
+    result = run_lap_stage(p, task, "lru", 0, "finetune", summary=tmp_path / "summary.json")
+    assert result["diverged"].startswith("lap 0 diverged") and result["laps"] == []
+    assert json.loads((tmp_path / "summary.json").read_text()) == result
+    actor = task.outputs.run("finetune", "lru", 0) / "actor.eqx"
+    assert weights_digest(actor) == weights_digest(checkpoint)
+    with pytest.raises(RunDiverged):  # the studies' call still sees the divergence
+        run_finetune(p, task, "lru", 0, out=tmp_path / "again", progress=False)

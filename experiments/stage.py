@@ -19,17 +19,21 @@ writes the paths of `Task.outputs` (what dvc.yaml lists) and logs the returned r
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import hashlib
 import os
 import sys
 from pathlib import Path
 
 from experiments.common import add_cores_flag, pin_unless_all_cores, run_command
+from rtrrl.checkpoint import load_model, save_model
 from rtrrl.config import ConfigError, flatten, load_params, params_to_dict
 from rtrrl.runtime import enable_compilation_cache
-from rtrrl.stages import EVALUATED, run_demos, run_evaluate, run_lap_stage, run_pretrain
+from rtrrl.stages import EVALUATED, run_demos, run_evaluate, run_finetune, run_pretrain, write_json
 from rtrrl.tasks import DEFAULT_TASK, TASKS, Task
 from rtrrl.tracking import child_run
+from rtrrl.train.lap_run import RTRRL, LapCheckpoints, RunDiverged, model_with
+from rtrrl.train.ppo import PPOConfig, PPOLaps
 
 
 def group_of(params_file: Path) -> str:
@@ -44,6 +48,29 @@ def log_rows(run, rows: list[dict], keys, index: str, skip=(), timestamp: str | 
         run.log_metrics({k: float(row[k]) for k in names if k in row and not isinstance(row[k], (list, dict))},
                         step=row[index],
                         timestamp=row[timestamp] if timestamp else None)
+
+
+def run_lap_stage(p, task: Task, cell: str, seed: int, stage: str, *, summary: Path,
+                  continues: Path | None = None) -> dict:
+    """The fine-tuning stage `stage` (`run_finetune`), where a run that diverges is a result of the recipe, not a
+    failure of the pipeline: its summary holds the good laps and why it stopped ("diverged"), RUN/actor.eqx is the
+    actor after the last good lap (none: the pretrained one), and the pipeline goes on to evaluate it."""
+    try:
+        return run_finetune(p, task, cell, seed, stage=stage, summary=summary, continues=continues)
+    except RunDiverged as err:
+        folder = task.outputs.run(stage, cell, seed)
+        laps, _, buffers, _ = LapCheckpoints(folder).load()
+        spec, model, _ = load_model(task.outputs.checkpoint(cell, seed))
+        finetune = dataclasses.replace(p.finetune, adam=task.setting(p, "adam"))  # as run_finetune builds it
+        algorithm = PPOLaps(PPOConfig.of(finetune, p.ppo)) if stage == "ppo" else \
+            RTRRL(finetune.agent_config(), tune_encoder=finetune.encoder == "tuned")
+        actor = algorithm.driver(spec, model, seed, buffers).actor
+        save_model(folder / "actor.eqx", spec, model_with(model, actor),
+                   {"stage": stage, "seed": seed, "laps": len(laps), "diverged": str(err)})
+        result = {"laps": laps, "final_return": laps[-1]["return"] if laps else None, "diverged": str(err)}
+        write_json(summary, result)
+        print(f"warning: {stage} {cell} seed {seed}: {err}")
+        return result
 
 
 def run_stage(stage: str, task: Task, cell: str | None, seed: int | None, model: str, p, group: str):

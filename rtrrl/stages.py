@@ -24,7 +24,7 @@ from rtrrl.model import ModelSpec
 from rtrrl.tasks import Task
 from rtrrl.train.bc import BCConfig, DemosTooShort, train_bc
 from rtrrl.train.closed_loop import closed_loop_score, evaluate
-from rtrrl.train.lap_run import RTRRL, LapCheckpoints, RunDiverged, find_wrapper, model_with, run_laps
+from rtrrl.train.lap_run import RTRRL, LapCheckpoints, find_wrapper, model_with, run_laps
 from rtrrl.train.ppo import PPOConfig, PPOLaps
 
 #: The fine-tuning stages whose steering is shifted after N_s steps (shift_sun: LineTracking's sun too).
@@ -269,19 +269,3 @@ def run_finetune(params: Params, task: Task, cell: str | None, seed: int, *, sta
     if summary is not None:
         write_json(summary, result)
     return result
-
-
-def run_lap_stage(params: Params, task: Task, cell: str, seed: int, stage: str, *, summary: Path,
-                  continues: Path | None = None) -> dict:
-    """The pipeline's fine-tuning stage `stage` (`run_finetune`), where a run that diverges is a result, not a
-    failure: its summary holds the good laps and why it stopped ("diverged"), OUT/actor.eqx is the actor after the
-    last good lap (none: the pretrained one), and the pipeline goes on to evaluate it."""
-    out = task.outputs.run(stage, cell, seed)
-    try:
-        return run_finetune(params, task, cell, seed, stage=stage, summary=summary, continues=continues)
-    except RunDiverged as err:
-        laps = LapCheckpoints(out).load()[0]
-        result = {"laps": laps, "final_return": laps[-1]["return"] if laps else None, "diverged": str(err)}
-        write_json(summary, result)
-        print(f"warning: {stage} {cell} seed {seed}: {err}")
-        return result

@@ -17,10 +17,11 @@ import jax
 import pytest
 import yaml
 
+from experiments.stage import run_lap_stage
 from rtrrl.checkpoint import save_model, weights_digest
 from rtrrl.config import Params, load_params, params_to_dict
 from rtrrl.model import ModelSpec
-from rtrrl.stages import run_finetune, run_lap_stage
+from rtrrl.stages import run_finetune
 from rtrrl.tasks import TASKS
 from rtrrl.train.lap_run import RunDiverged
 

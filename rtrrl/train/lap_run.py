@@ -161,7 +161,6 @@ class LapRun:
         if trace:
             self.traces[f"lap_{lap:03d}"] = np.asarray(trace, np.float32)
         self.store.save(self.summaries, self.traces, buffers, self.env_steps, env_state(self.env))
-        self.buffers = buffers
         self.bar.update(1)
         self.bar.set_postfix(lap=lap, ret=f"{summary['return']:.1f}")
         if self.on_lap is not None:
@@ -276,19 +275,13 @@ def run_laps(
         extra = evaluate_lap(driver.actor) if evaluate_lap is not None else {}
         run.lap_done({**summary, **extra}, log.trace, driver.buffers)
 
-    meta = {"stage": algorithm.stage, "seed": seed}
-    try:
-        if run.remaining > 0:
-            start = None
-            if run.buffers is not None:  # resumed: on from the checkpoint, as if never stopped
-                start = driver.resume(resume_env(env, run.store.env_state, reset_seed(0)))
-            run_episodes(env, driver, reset_seed, episodes=run.remaining,
-                         summed_info=summed_info, record=record, on_episode=lap_done, start=start)
-    except RunDiverged as err:  # OUT/actor.eqx: the actor after the last good lap (none: the pretrained one)
-        good = algorithm.driver(spec, model, seed, run.buffers)
-        run.finish(spec, model, good.actor, {**meta, "diverged": str(err)})
-        raise
-    return run.finish(spec, model, driver.actor, meta)
+    if run.remaining > 0:
+        start = None
+        if run.buffers is not None:  # resumed: on from the checkpoint, as if never stopped
+            start = driver.resume(resume_env(env, run.store.env_state, reset_seed(0)))
+        run_episodes(env, driver, reset_seed, episodes=run.remaining,
+                     summed_info=summed_info, record=record, on_episode=lap_done, start=start)
+    return run.finish(spec, model, driver.actor, {"stage": algorithm.stage, "seed": seed})
 
 
 def rtrrl_finetune(env: gym.Env, spec: ModelSpec, model: BCModel, config: AgentConfig, folder: Path,

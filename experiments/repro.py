@@ -36,13 +36,17 @@ from pathlib import Path
 PREFIX = "matrix-"  # the names of this command's queued experiments: matrix-MEMBER
 
 
-def dvc(*args: str, capture: bool = True) -> str:
-    # the dvc of this Python's environment (an activated or not virtual environment), else the one on PATH
+def dvc_executable() -> str:
+    """The dvc of this Python's environment (an activated or not virtual environment), else the one on PATH."""
     beside = Path(sys.executable).with_name("dvc")
     executable = str(beside) if beside.exists() else shutil.which("dvc")
     if executable is None:
         sys.exit("error: dvc is not installed: pip install -e . (README) installs it")
-    result = subprocess.run([executable, *args], capture_output=capture, text=True)
+    return executable
+
+
+def dvc(*args: str, capture: bool = True) -> str:
+    result = subprocess.run([dvc_executable(), *args], capture_output=capture, text=True)
     if result.returncode != 0:
         detail = f"\n{result.stdout}{result.stderr}" if capture else ""
         sys.exit(f"error: `dvc {' '.join(args)}` failed with exit code {result.returncode}{detail}")
@@ -94,11 +98,15 @@ def queue_status() -> dict[str, str]:
 
 
 def start_workers(jobs: int):
-    """`dvc queue start --jobs N`: the workers missing, if any. DVC's worker shuts itself down when its monitor,
-    every 60 s, finds no task for it; on a loaded machine that happened with members still queued (2026-12-24:
-    both workers of the paper profile's run gone for 3 min while the rest were queued), so this is called again
-    after each queued member and whenever a member waits with a core free."""
-    dvc("queue", "start", "--jobs", str(jobs))
+    """`dvc queue start --jobs N`: the workers missing, if any. Its output goes to /dev/null: a worker that it
+    spawns inherits that output, so a call whose output was read returned only when the worker ended (2026-12-24:
+    the paper profile's run queued its other 28 members only after its first 2 had finished and both workers had
+    shut down, a worker stopping when its monitor finds the queue empty; and whoever read this command's output
+    waited for the workers too). While waiting, a member queued with a core free starts them again."""
+    started = subprocess.run([dvc_executable(), "queue", "start", "--jobs", str(jobs)], stdout=subprocess.DEVNULL,
+                             stderr=subprocess.DEVNULL)
+    if started.returncode != 0:
+        sys.exit(f"error: `dvc queue start --jobs {jobs}` failed with exit code {started.returncode}")
 
 
 def wait_for(names: list[str], poll_s: float, jobs: int) -> list[str]:
@@ -217,8 +225,8 @@ def main(argv=None):
             remove_experiments([name])
             dvc("exp", "run", "--queue", "--name", name, *stages)
         names.append(name)
-        if len(names) >= args.jobs:  # the workers start on the first members while the rest are queued (a
-            start_workers(args.jobs)  # member's queueing takes ≈ 20 s)
+        if len(names) == args.jobs:  # the workers start on the first members while the rest are queued
+            start_workers(args.jobs)
     if names:
         start_workers(args.jobs)  # fewer members than jobs
         failed = wait_for(names, args.poll, args.jobs)

@@ -4,7 +4,7 @@ sweeps' missing-checkpoint message).
 Each dvc.yaml stage of one (cell, seed) costs a fixed part (process start-up, JAX's compilation, DVC's
 bookkeeping) and a part that grows with its work: frames of behaviour cloning, steps of fine-tuning and evaluation.
 Both are measured: the work part on the paper profile (docs/pipeline.md, "How long the paper profile takes": the
-median seconds per member, one core per member), the fixed part on the smoke profile (its `dvc repro` in a fresh
+median seconds of each stage's runs, 2 members side by side), the fixed part on the smoke profile (its `dvc repro` in a fresh
 clone: 368 s wall for 30 stages, one at a time, on a 2-core machine), and the work part is scaled by the settings
 that set its size. The result is an estimate for this kind of machine (±30 %), not a promise.
 """
@@ -38,26 +38,25 @@ def shift_laps_driven(p: Params) -> int:
 _PAPER = Params()
 #: stage → (fixed seconds, seconds on the paper profile, the size of its work in params).
 STAGES = {
-    "demos": (0.7, 8.0, lambda p: p.demos.episodes * p.demos.frames),
-    "pretrain": (7.5, 380.0, lambda p: p.pretrain.epochs * p.demos.episodes * p.demos.frames),
-    "evaluate_pretrained": (3.8, 19.0, lambda p: len(p.env.eval_tracks) * p.env.lap_steps),
-    "finetune": (11.0, 167.0, lambda p: _fine_tuning_steps(p, p.finetune.laps)),
-    "evaluate_finetuned": (3.7, 16.0, lambda p: len(p.env.eval_tracks) * p.env.lap_steps),
-    # 98 s measured for 20 laps driven; fine-tuning's laps before the shift are copied now (`shift_laps_driven`)
-    "shift": (7.0, 52.5, lambda p: shift_laps_driven(p) * p.env.lap_steps),
-    # PPO evaluates after its laps only: 90 s of the 193 s measured with the evaluation after every lap, whose
-    # 30 000 mode steps counted 15 000 of the run's 25 000 step units
-    "ppo": (22.0, 90.0, lambda p: p.finetune.laps * p.env.lap_steps),
-    "evaluate_ppo": (3.3, 18.0, lambda p: len(p.env.eval_tracks) * p.env.lap_steps),
-    "lt_demos": (0.5, 16.0, lambda p: p.linetracking.sessions * p.linetracking.frames),
-    # LineTracking since the policy steers alone (2026-12-24, the studies' medians with 2 jobs, which call the same
-    # stage functions: archive/2026-12-24_linetracking-clones, -finetune-adam, -shift-third-lap)
-    "lt_pretrain": (12.0, 427.0, lambda p: p.pretrain.epochs * p.linetracking.sessions * p.linetracking.frames),
-    "lt_evaluate_pretrained": (3.9, 7.0, lambda p: p.linetracking.eval_laps * p.linetracking.max_lap_steps),
-    "lt_finetune": (10.4, 23.0, lambda p: p.linetracking.laps * p.linetracking.max_lap_steps),
-    "lt_evaluate_finetuned": (3.8, 7.0, lambda p: p.linetracking.eval_laps * p.linetracking.max_lap_steps),
-    "lt_shift@shift": (5.0, 30.0, lambda p: p.linetracking.shift_laps * p.linetracking.max_lap_steps),
-    "lt_shift@shift_sun": (5.2, 30.0, lambda p: p.linetracking.shift_laps * p.linetracking.max_lap_steps),
+    # CarRacing's and LineTracking's stages as the paper profile's run measured them (2026-12-24, 715f22d / fc6aef2:
+    # the median seconds of each stage's MLflow child runs, 2 jobs side by side, runs that diverged left out;
+    # docs/pipeline.md, "How long the paper profile takes")
+    "demos": (0.7, 7.3, lambda p: p.demos.episodes * p.demos.frames),
+    "pretrain": (7.5, 201.0, lambda p: p.pretrain.epochs * p.demos.episodes * p.demos.frames),
+    "evaluate_pretrained": (3.8, 11.9, lambda p: len(p.env.eval_tracks) * p.env.lap_steps),
+    "finetune": (11.0, 140.0, lambda p: _fine_tuning_steps(p, p.finetune.laps)),
+    "evaluate_finetuned": (3.7, 10.3, lambda p: len(p.env.eval_tracks) * p.env.lap_steps),
+    # fine-tuning's laps before the shift are copied, not driven (`shift_laps_driven`)
+    "shift": (7.0, 34.6, lambda p: shift_laps_driven(p) * p.env.lap_steps),
+    "ppo": (22.0, 42.9, lambda p: p.finetune.laps * p.env.lap_steps),  # evaluated after its laps only
+    "evaluate_ppo": (3.3, 10.8, lambda p: len(p.env.eval_tracks) * p.env.lap_steps),
+    "lt_demos": (0.5, 13.8, lambda p: p.linetracking.sessions * p.linetracking.frames),
+    "lt_pretrain": (12.0, 277.5, lambda p: p.pretrain.epochs * p.linetracking.sessions * p.linetracking.frames),
+    "lt_evaluate_pretrained": (3.9, 6.5, lambda p: p.linetracking.eval_laps * p.linetracking.max_lap_steps),
+    "lt_finetune": (10.4, 16.2, lambda p: p.linetracking.laps * p.linetracking.max_lap_steps),
+    "lt_evaluate_finetuned": (3.8, 6.4, lambda p: p.linetracking.eval_laps * p.linetracking.max_lap_steps),
+    "lt_shift@shift": (5.0, 18.7, lambda p: p.linetracking.shift_laps * p.linetracking.max_lap_steps),
+    "lt_shift@shift_sun": (5.2, 20.0, lambda p: p.linetracking.shift_laps * p.linetracking.max_lap_steps),
     "report": (30.0, 60.0, lambda p: len(p.cells) * len(p.seeds) + len(p.linetracking.cells) * len(p.seeds)),
     "check_params": (2.0, 2.0, lambda p: 1),
 }

@@ -392,9 +392,8 @@ def _eval_table(t: Section, before: dict, after: dict, lines: list):
     lines += [f"| cell | median return, pretrained | median return, fine-tuned | {t.task.labels.episodes} × seeds | "
               "seeds whose fine-tuning diverged (evaluated after their last good lap) |", "|---|---|---|---|---|"]
     for cell in t.cells:
-        b, a = before.get(cell) or [np.nan], after.get(cell) or [np.nan]
-        lines.append(f"| {cell} | {np.median(b):.1f} | {np.median(a):.1f} | {len(before.get(cell, []))} | "
-                     f"{diverged_seeds(t, 'finetune', cell)} |")
+        b, a = (f"{np.median(v):.1f}" if v else "—" for v in (before.get(cell), after.get(cell)))  # —: not fine-tuned
+        lines.append(f"| {cell} | {b} | {a} | {len(before.get(cell, []))} | {diverged_seeds(t, 'finetune', cell)} |")
 
 
 def _shift_row(title: str, who: str, initial: float, first: float, best: float, seeds="", digits: int = 1) -> str:

@@ -4,9 +4,9 @@ sweeps' missing-checkpoint message).
 Each dvc.yaml stage of one (cell, seed) costs a fixed part (process start-up, JAX's compilation, DVC's
 bookkeeping) and a part that grows with its work: frames of behaviour cloning, steps of fine-tuning and evaluation.
 Both are measured: the work part on the paper profile (docs/pipeline.md, "How long the paper profile takes": the
-median seconds of each stage's runs, 2 members side by side), the fixed part on the smoke profile (its `dvc repro` in a fresh
-clone: 368 s wall for 30 stages, one at a time, on a 2-core machine), and the work part is scaled by the settings
-that set its size. The result is an estimate for this kind of machine (±30 %), not a promise.
+median seconds of each stage's runs, 2 members side by side), the fixed part on the smoke profile (its `dvc repro`
+in a fresh clone: 368 s wall for 30 stages, one at a time, on a 2-core machine), and the work part is scaled by the
+settings that set its size. The result is an estimate for this kind of machine (±30 %), not a promise.
 """
 
 from __future__ import annotations

@@ -23,7 +23,7 @@ def test_a_params_typo_stops_dvc_repro_before_any_output_is_deleted(tmp_path):
     env = {**os.environ, "DVC_NO_ANALYTICS": "1", "PYTHONPATH": str(clone)}
     env["PATH"] = f"{Path(sys.executable).parent}:{env['PATH']}"
     first = run(["dvc", "repro", "check_params"], clone, env).stdout
-    assert "params.yaml (profile paper): the whole pipeline is 169 stages, ≈ 5." in first  # before anything long runs
+    assert "params.yaml (profile paper): the whole pipeline is 169 stages, ≈ 3.4 h one stage at a time" in first
 
     # the outputs of a finished member (stand-ins, committed as DVC outputs of their stages)
     outputs = {"data/carracing/demos/episode_000.npz": "demo", "checkpoints/pretrain/ctrnn_0.eqx": "clone",

@@ -19,7 +19,6 @@ writes the paths of `Task.outputs` (what dvc.yaml lists) and logs the returned r
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import hashlib
 import os
 import sys
@@ -29,11 +28,10 @@ from experiments.common import add_cores_flag, pin_unless_all_cores, run_command
 from rtrrl.checkpoint import load_model, save_model
 from rtrrl.config import ConfigError, flatten, load_params, params_to_dict
 from rtrrl.runtime import enable_compilation_cache
-from rtrrl.stages import EVALUATED, run_demos, run_evaluate, run_finetune, run_pretrain, write_json
+from rtrrl.stages import EVALUATED, lap_algorithm, run_demos, run_evaluate, run_finetune, run_pretrain, write_json
 from rtrrl.tasks import DEFAULT_TASK, TASKS, Task
 from rtrrl.tracking import child_run
-from rtrrl.train.lap_run import RTRRL, LapCheckpoints, RunDiverged, model_with
-from rtrrl.train.ppo import PPOConfig, PPOLaps
+from rtrrl.train.lap_run import LapCheckpoints, RunDiverged, model_with
 
 
 def group_of(params_file: Path) -> str:
@@ -61,10 +59,7 @@ def run_lap_stage(p, task: Task, cell: str, seed: int, stage: str, *, summary: P
         folder = task.outputs.run(stage, cell, seed)
         laps, _, buffers, _ = LapCheckpoints(folder).load()
         spec, model, _ = load_model(task.outputs.checkpoint(cell, seed))
-        finetune = dataclasses.replace(p.finetune, adam=task.setting(p, "adam"))  # as run_finetune builds it
-        algorithm = PPOLaps(PPOConfig.of(finetune, p.ppo)) if stage == "ppo" else \
-            RTRRL(finetune.agent_config(), tune_encoder=finetune.encoder == "tuned")
-        actor = algorithm.driver(spec, model, seed, buffers).actor
+        actor = lap_algorithm(p, task, stage).driver(spec, model, seed, buffers).actor
         save_model(folder / "actor.eqx", spec, model_with(model, actor),
                    {"stage": stage, "seed": seed, "laps": len(laps), "diverged": str(err)})
         result = {"laps": laps, "final_return": laps[-1]["return"] if laps else None, "diverged": str(err)}

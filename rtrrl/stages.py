@@ -221,6 +221,14 @@ def continue_unshifted(unshifted: Path, out: Path, *, shift_after: int, laps: in
     return len(kept)
 
 
+def lap_algorithm(params: Params, task: Task, stage: str):
+    """What learns in the lap stage `stage`: the PPO baseline at "ppo", else RTRRL (the task's optimiser setting)."""
+    finetune = dataclasses.replace(params.finetune, adam=task.setting(params, "adam"))
+    if stage == "ppo":
+        return PPOLaps(PPOConfig.of(finetune, params.ppo))
+    return RTRRL(finetune.agent_config(), tune_encoder=finetune.encoder == "tuned")
+
+
 def run_finetune(params: Params, task: Task, cell: str | None, seed: int, *, stage: str = "finetune",
                  checkpoint: Path | None = None, out: Path | None = None, summary: Path | None = None,
                  on_lap: Callable[[dict], None] | None = None, progress: bool = True,
@@ -246,9 +254,7 @@ def run_finetune(params: Params, task: Task, cell: str | None, seed: int, *, sta
         copied = continue_unshifted(Path(continues), out, shift_after=shift[1], laps=laps, summed_info=task.summed_info)
         if copied and progress:
             print(f"{stage}: its first {copied} laps are those of {continues} (before the shift)")
-    finetune = dataclasses.replace(params.finetune, adam=task.setting(params, "adam"))
-    algorithm = PPOLaps(PPOConfig.of(finetune, params.ppo)) if stage == "ppo" else \
-        RTRRL(finetune.agent_config(), tune_encoder=finetune.encoder == "tuned")
+    algorithm = lap_algorithm(params, task, stage)
     log = log_path(out) if task.logs_mcap else None
     env = task.make_env(params, shift=shift, sun=stage == "shift_sun", log=log,
                         run=run_record(params, stage, spec.cell, seed, checkpoint), learner=True)
